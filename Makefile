@@ -1,0 +1,31 @@
+# Two commands for a new user; both set themselves up (a local .venv, reused).
+#   make demo   plan on BlockS with the shipped model (examples/plan_blocks.py)
+#   make test   the test suite
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test setup lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# torch first and pinned: the CPU build; a looser spec would pull a CUDA build
+	$(BIN)/pip install --quiet "torch==2.13.0"
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python examples/plan_blocks.py $(ARGS)
+
+test: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q $(ARGS)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,81 @@
+"""How long the default BlockS dataset takes to collect, against per-step and per-render
+costs measured in the same run (so the figures compare on a shared machine).
+
+    .venv/bin/python benchmarks/collect_speed.py [--env BlockS] [--episodes N] [--keep DIR]
+
+Prints, for example (2 shared cores)::
+
+    env step (16 substeps)      0.27 ms
+    render numpy raster         0.004 ms
+    render pybullet tiny        0.35 ms
+    reset (world rebuild)       1.9 ms
+    collect 1000 x 25 steps     9.1 s   (1.3 MB on disk)
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import envs
+
+
+def _median_ms(fn, n: int, repeats: int = 5) -> float:
+    """Median over ``repeats`` of the mean time of ``n`` calls, in ms."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t) / n)
+    return float(np.median(times)) * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="BlockS")
+    parser.add_argument("--episodes", type=int, default=None, help="default: appendix size")
+    parser.add_argument("--keep", type=Path, default=None, help="collect here and keep it")
+    args = parser.parse_args()
+
+    env = envs.make(args.env)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    actions = rng.uniform(-1, 1, (4000, 2)).astype(np.float32)
+    it = iter(range(10**9))
+
+    def step():
+        k = next(it) % len(actions)
+        if k % 100 == 0:
+            env.reset(seed=k)
+        u.step(actions[k])
+
+    pos = u.block_position
+    step_ms = _median_ms(step, 400)
+    raster_ms = _median_ms(lambda: u.render_state(pos), 2000)
+    u.pybullet_image()  # first call adds visual shapes
+    tiny_ms = _median_ms(u.pybullet_image, 100)
+    reset_ms = _median_ms(lambda: env.reset(seed=1), 50)
+    env.close()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.keep or Path(tmp) / "data"
+        t = time.perf_counter()
+        result = envs.collect(args.env, out, episodes=args.episodes, overwrite=True)
+        seconds = time.perf_counter() - t
+    n, T = result.episodes, envs.dataset.DEFAULT_COLLECT[envs.resolve_env_id(args.env)].horizon
+    print(f"env step ({u.cfg.substeps} substeps)   {step_ms:8.3f} ms")
+    print(f"render numpy raster        {raster_ms:8.4f} ms")
+    print(f"render pybullet tiny       {tiny_ms:8.3f} ms")
+    print(f"reset (world rebuild)      {reset_ms:8.3f} ms")
+    print(f"collect {n} x {T} steps  {seconds:8.1f} s   ({result.bytes_on_disk / 1e6:.1f} MB on "
+          f"disk; {seconds / (n * T) * 1e3:.3f} ms per step all in)")
+
+
+if __name__ == "__main__":
+    main()

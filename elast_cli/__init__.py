@@ -1,0 +1,1 @@
+"""The `elast` command: wires envs, training and the elast_ompl planner together."""

@@ -1,0 +1,172 @@
+"""`elast diagnose`: measured quality of a trained model on fresh held-out trajectories.
+
+Every figure is computed from data the model never saw (a new collection seed).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+from scipy.stats import spearmanr
+from sklearn.metrics import roc_auc_score
+from sklearn.neighbors import NearestNeighbors
+
+__all__ = ["DiagnoseResult", "diagnose"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DiagnoseResult:
+    env_id: str
+    encoder_kind: str
+    n_transitions: int
+    tau_t: float
+    retrieval_top1: float
+    latent_position_spearman: float
+    graph_geodesic_spearman: float
+    graph_pairs: int
+    dynamics_rel_error: float
+    density_auc: float
+    false_rejection: float
+    wall_shortcut_rejection: float
+    wall_shortcut_pairs: int
+    same_side_rejection: float
+    same_side_pairs: int
+    d_avg: float
+    r_neigh: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _latents_per_context(model, ds) -> np.ndarray:
+    """Encode every frame of a dataset, binding each episode's context: (N, T+1, D)."""
+    n, t1 = ds.obs.shape[:2]
+    if ds.context_index is None:
+        return model.encode(ds.obs.reshape(n * t1, 64, 64, 3)).reshape(n, t1, -1)
+    z = np.empty((n, t1, model.latent_dim), np.float32)
+    for ci in np.unique(ds.context_index):
+        eps = np.flatnonzero(ds.context_index == ci)
+        bound = model.bind_context(ds.context_images[ci])
+        z[eps] = bound.encode(ds.obs[eps].reshape(-1, 64, 64, 3)).reshape(len(eps), t1, -1)
+    return z
+
+
+def _bound(model, ds, ep: int):
+    if ds.context_index is None:
+        return model
+    return model.bind_context(ds.context_images[ds.context_index[ep]])
+
+
+def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
+             n_pairs: int = 4000, n_graph: int = 1500, knn: int = 8) -> DiagnoseResult:
+    """Quality figures of ``model`` on the held-out dataset ``ds`` of environment ``env``.
+
+    For parameterised environments the geometric figures use the first context only.
+    """
+    rng = np.random.default_rng(seed)
+    cal = model.calibration
+    thr = cal.log_density_thresholds[int(tau_t)] if hasattr(cal, "log_density_thresholds") \
+        else None
+    z_all = _latents_per_context(model, ds)
+    n, t1, d = z_all.shape
+    pos_all = ds.states[..., :2]
+
+    # one context (or the only one) for the per-model calls below
+    if ds.context_index is not None:
+        c0 = ds.context_index[0]
+        eps = np.flatnonzero(ds.context_index == c0)
+        m0 = model.bind_context(ds.context_images[c0])
+        ctx0 = ds.context_params[c0]
+    else:
+        eps, m0, ctx0 = np.arange(n), model, None
+    z_e, pos_e, a_e = z_all[eps], pos_all[eps], ds.actions[eps]
+    z, zn = z_e[:, :-1].reshape(-1, d), z_e[:, 1:].reshape(-1, d)
+    a = a_e.reshape(-1, a_e.shape[-1])
+
+    # retrieval: k-step ensemble-mean rollout against 64 candidates
+    hits, trials = 0, 0
+    T = t1 - 1
+    for _ in range(max(1, 2000 // 64)):
+        ei = rng.integers(0, len(eps), 64)
+        ti = rng.integers(0, T - k + 1, 64)
+        zp = z_e[ei, ti]
+        for i in range(k):
+            zp = m0.predict(zp, a_e[ei, ti + i]).mean(0)
+        cand = z_e[ei, ti + k]
+        dist = ((zp[:, None] - cand[None]) ** 2).sum(-1)
+        hits += int((dist.argmin(1) == np.arange(64)).sum())
+        trials += 64
+    retrieval = hits / trials
+
+    # dynamics error relative to d_avg
+    pred = m0.predict(z, a).mean(0)
+    dyn_rel = float(np.linalg.norm(pred - zn, axis=1).mean() / cal.d_avg)
+
+    # density: true transitions vs random pairs
+    logd_true = m0.log_density(z, zn)
+    i, j = rng.integers(0, len(z), (2, len(z)))
+    logd_rand = m0.log_density(z[i], zn[j])
+    auc = float(roc_auc_score(np.r_[np.ones(len(z)), np.zeros(len(z))],
+                              np.r_[logd_true, logd_rand]))
+    false_rej = float((logd_true < thr).mean())
+
+    # latent vs true position distance
+    zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, 2)
+    i, j = rng.integers(0, len(zf), (2, n_pairs))
+    lat_sp = float(spearmanr(np.linalg.norm(zf[i] - zf[j], axis=1),
+                             np.linalg.norm(pf[i] - pf[j], axis=1)).statistic)
+
+    # graph of accepted short latent edges vs true geodesic
+    sel = rng.choice(len(zf), min(n_graph, len(zf)), replace=False)
+    zg, pg = zf[sel], pf[sel]
+    nn = NearestNeighbors(n_neighbors=knn + 1).fit(zg)
+    dist, idx = nn.kneighbors(zg)
+    rows = np.repeat(np.arange(len(zg)), knn)
+    cols, w = idx[:, 1:].ravel(), dist[:, 1:].ravel()
+    ok = (m0.log_density(zg[rows], zg[cols]) >= thr) | (m0.log_density(zg[cols], zg[rows]) >= thr)
+    g = csr_matrix((w[ok] + 1e-9, (rows[ok], cols[ok])), shape=(len(zg), len(zg)))
+    src = rng.choice(len(zg), 60, replace=False)
+    sp = shortest_path(g, directed=False, indices=src)
+    tgt = rng.integers(0, len(zg), (len(src), 40))
+    lg = sp[np.arange(len(src))[:, None], tgt].ravel()
+    P, Q = pg[np.repeat(src, 40)], pg[tgt.ravel()]
+    geo = env.unwrapped.geodesic_distances(P, Q, context=ctx0)
+    fin = np.isfinite(lg) & np.isfinite(geo)
+    graph_sp = float(spearmanr(lg[fin], geo[fin]).statistic) if fin.sum() > 10 else float("nan")
+
+    # wall shortcuts: latent neighbours whose true geodesic is much longer than the
+    # straight line (the wall lies between them), against same-side pairs at equal distance
+    i, j = rng.integers(0, len(zf), (2, 200_000))
+    near = np.linalg.norm(zf[i] - zf[j], axis=1) < cal.r_neigh
+    i, j = i[near], j[near]
+    eu = np.linalg.norm(pf[i] - pf[j], axis=1)
+    geo = env.unwrapped.geodesic_distances(pf[i], pf[j], context=ctx0)
+    wall = (geo > 1.5 * eu + 0.3) & np.isfinite(geo)
+    same = np.abs(geo - eu) < 0.05 * eu + 0.02
+    rej = m0.log_density(zf[i], zf[j]) < thr
+    wall_rej = float(rej[wall].mean()) if wall.any() else float("nan")
+    # same-side pairs matched to the wall pairs' straight-line distances
+    same_idx = np.flatnonzero(same)
+    if wall.any() and len(same_idx):
+        bins = np.quantile(eu[wall], np.linspace(0, 1, 6))
+        bins[-1] += 1e-6
+        keep = same_idx[(eu[same_idx] >= bins[0]) & (eu[same_idx] < bins[-1])]
+        same_rej = float(rej[keep].mean()) if len(keep) else float("nan")
+        n_same = int(len(keep))
+    else:
+        same_rej, n_same = float("nan"), int(len(same_idx))
+
+    return DiagnoseResult(
+        env_id=getattr(model, "env_id", ""), encoder_kind=getattr(model, "encoder_kind", ""),
+        n_transitions=int(len(z)), tau_t=float(tau_t), retrieval_top1=float(retrieval),
+        latent_position_spearman=lat_sp, graph_geodesic_spearman=graph_sp,
+        graph_pairs=int(fin.sum()), dynamics_rel_error=dyn_rel, density_auc=auc,
+        false_rejection=false_rej, wall_shortcut_rejection=wall_rej,
+        wall_shortcut_pairs=int(wall.sum()), same_side_rejection=same_rej,
+        same_side_pairs=n_same, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))

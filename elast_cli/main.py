@@ -1,0 +1,129 @@
+"""`elast`: collect data, train models, diagnose them, plan, evaluate and benchmark.
+
+Every command takes the environment's short name (``BlockS``) or its full id
+(``elast/BlockS-v0``); ``--model`` defaults to the bundle shipped for that environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from elast_cli.common import load_model, setup_logging, write_json
+
+__all__ = ["main"]
+
+
+def _env_id(name: str) -> str:
+    import envs
+    try:
+        return envs.resolve_env_id(name)
+    except (KeyError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def cmd_collect(args) -> None:
+    import envs
+    env_id = _env_id(args.env)
+    r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
+                     progress=not args.quiet, overwrite=args.overwrite)
+    print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
+
+
+def cmd_train(args) -> None:
+    import envs
+    from training import as_training_data, profile, train
+    env_id = _env_id(args.env)
+    try:
+        ds = envs.load_dataset(args.data, env_id)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        raise SystemExit(f"error: {e}") from None
+    data = as_training_data(ds)
+    cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
+                  use_context=data.has_context)
+    r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
+              threads=args.threads)
+    per = ", ".join(f"{k} {v:.0f} s" for k, v in r.stage_seconds.items())
+    print(f"trained {env_id} ({cfg.profile}, {cfg.encoder_kind}, seed {cfg.seed}) -> "
+          f"{args.out}: {per}")
+
+
+def cmd_diagnose(args) -> None:
+    import tempfile
+
+    import envs
+    from elast_cli.diagnose import diagnose
+    env_id = _env_id(args.env)
+    model = load_model(env_id, args.model)
+    with tempfile.TemporaryDirectory() as tmp:
+        envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
+                     progress=not args.quiet)
+        ds = envs.load_dataset(tmp, env_id)
+    env = envs.make(env_id)
+    try:
+        t0 = time.perf_counter()
+        r = diagnose(model, ds, env, tau_t=args.tau_t, seed=args.seed)
+    finally:
+        env.close()
+    out = r.to_dict() | {"model": args.model or "shipped", "held_out_episodes": args.episodes,
+                         "seconds": time.perf_counter() - t0}
+    if args.json:
+        write_json(args.json, out)
+    print(json.dumps(out, indent=1))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="elast", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    c = sub.add_parser("collect", help="collect a random-policy dataset")
+    c.add_argument("env")
+    c.add_argument("--out", required=True)
+    c.add_argument("--episodes", type=int, default=None,
+                   help="trajectories (default: appendix Table 4/5 size)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--overwrite", action="store_true")
+    c.add_argument("--quiet", action="store_true")
+    c.set_defaults(func=cmd_collect)
+
+    t = sub.add_parser("train", help="train encoder, ensemble, density and policy")
+    t.add_argument("env")
+    t.add_argument("--data", required=True)
+    t.add_argument("--out", required=True)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    t.add_argument("--encoder", choices=["cpc", "vae", "vae_dyn"], default="cpc",
+                   help="cpc (ELAST) or a beta-VAE ablation (appendix D.1)")
+    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--overwrite", action="store_true")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    d = sub.add_parser("diagnose", help="quality figures on fresh held-out data")
+    d.add_argument("env")
+    d.add_argument("--model", default=None)
+    d.add_argument("--json", default=None)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--episodes", type=int, default=300)
+    d.add_argument("--tau-t", type=float, default=2.0)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=cmd_diagnose)
+
+    from elast_cli import planning
+    planning.add_parsers(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.verbose)
+    args.func(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

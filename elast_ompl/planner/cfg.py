@@ -1,0 +1,180 @@
+"""ElastCfg: every knob of one ELAST query, and the per-environment defaults (appendix Table 3).
+
+The defaults are the paper's (appendix A.1.2 and Table 3) where it gives them; the rest are
+design decisions written down in the field docs. ``PLANNER_DEFAULTS`` is the one place the
+per-environment numbers live; ``ElastCfg.for_env`` and ``MPCCfg.for_env`` read it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["ElastCfg", "EnvDefaults", "PLANNER_DEFAULTS", "env_defaults"]
+
+TAU_T_CHOICES = (1, 2, 3, 5)
+TAU_E_CHOICES = (95, 98, 99)
+
+
+@dataclass(frozen=True)
+class ElastCfg:
+    """Configuration of one ELAST query (METHOD.md section 4, appendix Table 3).
+
+    Attributes:
+        n_iter: candidate expansions per query; rejected and discarded candidates count
+            (Table 3: "sampled states, including rejections"). Too small: the tree never
+            reaches the goal and the plan is approximate. Too large: planning time grows
+            linearly, with diminishing returns once the path cost stops dropping.
+        p_uniform: probability that an expansion starts from a node drawn uniformly.
+            Too large: the tree thickens where it already is (uniform over nodes means
+            dense regions are picked most) and explores slowly.
+        p_sparse: probability that it starts from a node drawn with weight
+            1 / (number of tree nodes within r_neigh). This drives exploration (D.5);
+            p_sparse = 0 is the "no sparse sampling" ablation. Too large (with p_uniform
+            near 0): interior regions are refined less, so paths stay longer.
+        p_goal: probability that it starts from the node closest to z_goal. Too large: the
+            search hammers a dead end (for example the near side of a wall) instead of
+            exploring around it. p_uniform + p_sparse + p_goal must be 1.
+        tau_t: density percentile (one of 1, 2, 3, 5): a transition scoring below the
+            tau_t-th percentile of the data's transition scores is rejected. Too large:
+            valid transitions are rejected and narrow passages close. Too small: implausible
+            shortcuts (through walls) survive.
+        tau_e: variance percentile (one of 95, 98, 99): a transition whose ensemble variance
+            is above the tau_e-th percentile of the data's is rejected. Too small: the tree
+            cannot leave the densest part of the data. Too large: the tree wanders where the
+            dynamics model is guessing.
+        goal_radius: a node this close (latent Euclidean) to z_goal may connect to it.
+            None means r_neigh (METHOD.md's suggestion). Under OMPL the goal's threshold
+            (set from this value by ``build_problem``) is the radius used. Too large: the
+            last edge is a long jump that the policy cannot execute (it is still density-
+            and variance-checked). Too small: exact solutions become rare.
+        r_neigh_scale: r_neigh = r_neigh_scale * d_avg (Table 3: 1.5). The radius for
+            choose-parent, rewiring and the sparse-selection neighbour count. Too large:
+            long edges the policy executes poorly, and more edge checks per node. Too small:
+            rewiring finds no neighbours and paths stay as random as they were grown.
+        r_discard_scale: r_discard = r_discard_scale * d_avg (Table 3: 0.5). A new state this
+            close to a tree node is discarded. Too large: the tree is too coarse to pass
+            narrow gaps. Too small: many near-duplicate nodes, slower queries, and the sparse
+            weights lose meaning.
+        batch_size: candidate expansions evaluated per model call. Batching changes the
+            order of events against a one-at-a-time ELAST: the B nodes of a batch are
+            selected from the tree as it was before the batch, and the edge candidates of
+            choose-parent/rewire are screened with the costs from before the batch (an
+            improvement that becomes possible only through another change in the same batch
+            is left for a later batch). Insertion, the r_discard test (also against nodes
+            inserted earlier in the same batch), choose-parent and rewiring themselves are
+            sequential and exact. batch_size=1 is the unbatched algorithm. Too large: the
+            tree grows in coarser steps and a time limit is checked less often. Too small:
+            per-call overhead dominates (MEASURED.md: 53 us for one sample, 2 us a sample in
+            batches of 64).
+        use_rejection: False is the "no rejection" ablation (D.2): no density or variance
+            test on expansions or edges. States outside the latent bounds are still
+            rejected (they are not in the OMPL state space).
+        single_model: True is the "single dynamics model" ablation (D.3): propagate with
+            ensemble member 0 only. A single model has no predictive variance, so the
+            variance test is off; the density test stays.
+        rewire: False is the "no rewiring" ablation (D.4): every node keeps the parent it
+            was propagated from (no choose-parent, no rewiring).
+        index_dims: dimensions of the projection behind the neighbour grid (0: brute-force
+            distances to every node). The projection is refitted to the tree's principal
+            axes as it grows. Too large: 3**(index_dims-1) cell ranges per query. Too small:
+            many candidates per cell on a high-dimensional latent manifold.
+        seed: seed of the planner's own random generator. Same seed, same model and same
+            number of completed iterations: the same plan.
+    """
+
+    n_iter: int = 5000
+    p_uniform: float = 0.2
+    p_sparse: float = 0.78
+    p_goal: float = 0.02
+    tau_t: int = 2
+    tau_e: int = 99
+    goal_radius: float | None = None
+    r_neigh_scale: float = 1.5
+    r_discard_scale: float = 0.5
+    batch_size: int = 64
+    use_rejection: bool = True
+    single_model: bool = False
+    rewire: bool = True
+    index_dims: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if int(self.n_iter) != self.n_iter or self.n_iter < 0:
+            problems.append(f"n_iter must be a non-negative integer, got {self.n_iter!r}")
+        for name in ("p_uniform", "p_sparse", "p_goal"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                problems.append(f"{name} must lie in [0, 1], got {v!r}")
+        total = self.p_uniform + self.p_sparse + self.p_goal
+        if abs(total - 1.0) > 1e-6:
+            problems.append(
+                f"p_uniform + p_sparse + p_goal must be 1, got {total:.6g} "
+                f"({self.p_uniform} + {self.p_sparse} + {self.p_goal})")
+        if self.tau_t not in TAU_T_CHOICES:
+            problems.append(f"tau_t must be one of {TAU_T_CHOICES}, got {self.tau_t!r}")
+        if self.tau_e not in TAU_E_CHOICES:
+            problems.append(f"tau_e must be one of {TAU_E_CHOICES}, got {self.tau_e!r}")
+        if self.goal_radius is not None and not self.goal_radius > 0:
+            problems.append(f"goal_radius must be positive or None, got {self.goal_radius!r}")
+        if not self.r_neigh_scale > 0 or not self.r_discard_scale > 0:
+            problems.append("r_neigh_scale and r_discard_scale must be positive")
+        if self.r_discard_scale >= self.r_neigh_scale:
+            problems.append("r_discard_scale must be smaller than r_neigh_scale")
+        if int(self.batch_size) != self.batch_size or self.batch_size < 1:
+            problems.append(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        if self.index_dims not in (0, 1, 2, 3, 4):
+            problems.append(f"index_dims must be 0..4, got {self.index_dims!r}")
+        if problems:
+            raise ValueError("invalid ElastCfg: " + "; ".join(problems))
+
+    def replace(self, **changes) -> "ElastCfg":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def for_env(cls, env: str, **overrides) -> "ElastCfg":
+        """Table 3's n_iter for ``env`` (a short name such as "BlockS"), plus overrides."""
+        return cls(n_iter=env_defaults(env).n_iter, **overrides)
+
+
+@dataclass(frozen=True)
+class EnvDefaults:
+    """Per-environment planning numbers from the appendix.
+
+    Attributes:
+        n_iter: planner iterations per query (A.1.2, Table 3).
+        n_replan: MPC steps between replans (A.1.2).
+        n_max: environment steps before an episode fails (Table 6).
+    """
+
+    n_iter: int
+    n_replan: int
+    n_max: int
+
+
+# Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of
+# BlockParam; the appendix gives it no numbers of its own, so it takes BlockParam's.
+PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
+    "BlockS": EnvDefaults(n_iter=10000, n_replan=50, n_max=100),
+    "BlockAsym": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
+    "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),
+    "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
+    "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),
+    "Drawer": EnvDefaults(n_iter=10000, n_replan=50, n_max=75),
+    "Hammer": EnvDefaults(n_iter=500, n_replan=3, n_max=75),
+    "Cable": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+    "CableParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+}
+
+
+def env_defaults(env: str) -> EnvDefaults:
+    """The appendix numbers for a short environment name; KeyError lists the known names."""
+    try:
+        return PLANNER_DEFAULTS[env]
+    except KeyError:
+        raise KeyError(f"no planner defaults for environment {env!r}; known: "
+                       f"{sorted(PLANNER_DEFAULTS)}") from None

@@ -1,0 +1,372 @@
+"""ELAST's search in pure numpy: ``plan(model, z_start, z_goal, cfg)`` and ``ElastSearch``.
+
+This is the algorithm (METHOD.md section 4); the ``ob.Planner`` in ``elast.py`` only moves
+states across the OMPL boundary around it. One iteration of the paper's loop
+
+    select a node -> sample an action -> propagate with the ensemble mean -> reject
+    (density, variance) -> discard within r_discard -> insert -> choose parent -> rewire
+
+runs here for ``batch_size`` candidates at a time: one ``predict`` and one ``log_density``
+call per batch, one edge-validity call for the batch's choose-parent, rewire and goal
+edges, and sequential, exact insertion (see ``ElastCfg.batch_size`` for what batching
+changes).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable
+
+import numpy as np
+
+from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.neighbors import RadiusIndex
+from elast_ompl.planner.result import PlanResult, PlanStatus
+from elast_ompl.planner.rewire import choose_parent, rewire, screen_edges
+from elast_ompl.planner.selection import NodeSelector
+from elast_ompl.planner.transitions import (REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE,
+                                            TransitionChecker)
+from elast_ompl.planner.tree import EdgeKind, Tree
+from elast_ompl.protocols import LatentModel
+
+__all__ = ["plan", "ElastSearch", "Termination"]
+
+log = logging.getLogger(__name__)
+
+# A termination condition: a callable returning True to stop (an ompl PlannerTermination-
+# Condition is one), a time limit in seconds, or None (run all n_iter iterations).
+Termination = Callable[[], bool] | float | None
+
+# Latents closer than this are the same state (start == goal gives a trivial plan).
+SAME_STATE_ATOL = 1e-6
+
+
+def _as_latent(name: str, z: np.ndarray, dim: int) -> np.ndarray:
+    arr = np.asarray(z, dtype=np.float32)
+    if arr.shape != (dim,):
+        raise ValueError(f"{name} must be a ({dim},) latent vector, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf: {arr}")
+    return arr
+
+
+def _as_stop(ptc: Termination) -> Callable[[], bool]:
+    if ptc is None:
+        return lambda: False
+    if isinstance(ptc, (int, float)):
+        deadline = time.perf_counter() + float(ptc)
+        return lambda: time.perf_counter() >= deadline
+    if not callable(ptc):
+        raise TypeError(f"ptc must be a callable, a time limit in seconds or None, got {ptc!r}")
+    return ptc
+
+
+class ElastSearch:
+    """One ELAST query: the tree and the per-step helpers.
+
+    Args:
+        model: a LatentModel bound to its context.
+        z_start, z_goal: (D,) latents.
+        cfg: ElastCfg.
+        goal_radius: overrides ``cfg.goal_radius`` (the OMPL adapter passes the goal's
+            threshold); None falls back to cfg, then to r_neigh.
+    """
+
+    def __init__(self, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+                 cfg: ElastCfg = ElastCfg(), goal_radius: float | None = None):
+        self.cfg = cfg
+        self.checker = TransitionChecker(model, cfg)
+        ck = self.checker
+        self.dim, self.action_dim = ck.dim, ck.action_dim
+        self.z_start = _as_latent("z_start", z_start, self.dim)
+        self.z_goal = _as_latent("z_goal", z_goal, self.dim)
+        d_avg = float(ck.cal.d_avg)
+        if not d_avg > 0:
+            raise ValueError(f"the model's calibration has d_avg = {d_avg}; it must be > 0")
+        self.r_neigh = cfg.r_neigh_scale * d_avg
+        self.r_discard = cfg.r_discard_scale * d_avg
+        radius = goal_radius if goal_radius is not None else cfg.goal_radius
+        self.goal_radius = float(radius) if radius is not None else self.r_neigh
+        self.eps = 1e-7 * self.r_neigh  # a cost must drop by more than this to count
+        self.rng = np.random.default_rng(cfg.seed)
+        cap = min(int(cfg.n_iter) + 1, 4096)
+        self.tree = Tree(self.dim, self.action_dim, capacity=cap)
+        self.selector = NodeSelector(self.z_goal, cfg.p_uniform, cfg.p_sparse, cfg.p_goal, cap)
+        self.index = RadiusIndex(cell=self.r_neigh, proj_dims=cfg.index_dims, seed=cfg.seed)
+        self._strict_lower = np.tri(cfg.batch_size, k=-1, dtype=bool)
+        self.n_iter_done = 0
+        self.n_rejected = {REJECT_BOUNDS: 0, REJECT_DENSITY: 0, REJECT_VARIANCE: 0}
+        self.n_discarded = 0
+        self.n_rewired = 0
+        self.n_edge_checks = 0
+        # valid goal connections: node index, edge length to z_goal, policy action
+        self.goal_nodes: list[int] = []
+        self.goal_len: list[float] = []
+        self.goal_action: list[np.ndarray] = []
+        self.lower_bound = float(np.linalg.norm(self.z_goal - self.z_start))
+        self.trivial = self.lower_bound <= SAME_STATE_ATOL
+        self.time_s = 0.0
+        root = self.tree.add_root(self.z_start)
+        self.selector.add_nodes(self.z_start[None], np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                np.array([self.lower_bound]))
+        self.index.add(self.tree.states, self.tree.n)
+        if not self.trivial:
+            self.connect_goal(np.array([root]))
+
+    # --- the loop -------------------------------------------------------------------
+    def run(self, ptc: Termination = None) -> PlanResult:
+        """Expand until n_iter candidates are done, ``ptc`` fires, or the path is optimal."""
+        stop = _as_stop(ptc)
+        t0 = time.perf_counter()
+        while (not self.trivial and self.n_iter_done < self.cfg.n_iter and not self.optimal()
+               and not stop()):
+            b = min(self.cfg.batch_size, self.cfg.n_iter - self.n_iter_done)
+            self.step(b)
+        self.time_s += time.perf_counter() - t0
+        return self.result()
+
+    def step(self, b: int) -> None:
+        """One batch of ``b`` candidate expansions."""
+        tree = self.tree
+        n0 = tree.n
+        parents = self.select_node(b)
+        actions = self.rng.uniform(self.checker.action_low, self.checker.action_high,
+                                   (b, self.action_dim)).astype(np.float32)
+        z_new, ok = self.expand(parents, actions)
+        self.n_iter_done += b
+        kept, pairs = self.discard_close(z_new, ok)
+        if kept.size == 0:
+            return
+        self.insert(n0, z_new[kept], parents[kept], actions[kept], pairs)
+        self.index.add(tree.states, tree.n)
+
+    # --- one helper per step of the method --------------------------------------------
+    def select_node(self, b: int) -> np.ndarray:
+        """Step 1: b nodes by the uniform / sparse / goal-closest mixture."""
+        nodes, _ = self.selector.select(self.rng, b)
+        return nodes
+
+    def expand(self, parents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Steps 2-3a: propagate with the ensemble mean and apply the rejection tests."""
+        exp = self.checker.expand(self.tree.states[parents], actions)
+        counts = np.bincount(exp.reason, minlength=4)
+        for r in self.n_rejected:
+            self.n_rejected[r] += int(counts[r])
+        return exp.z_next, exp.valid
+
+    def discard_close(self, z_new: np.ndarray, ok: np.ndarray
+                      ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Step 3b: drop candidates within r_discard of a tree node or of a candidate kept
+        earlier in the batch.
+
+        Returns:
+            kept: batch positions of the new nodes, in insertion order.
+            pairs: (k, j, d) neighbour pairs within r_neigh, sorted by k: k indexes
+                ``kept``, j is a tree index (the k-th new node gets index n0 + k; new nodes
+                appear as j only for k' > k, so each pair is listed once).
+        """
+        n0 = self.tree.n
+        cand = np.flatnonzero(ok)
+        e = np.zeros(0, np.int64)
+        if cand.size == 0:
+            return e, (e, e, np.zeros(0, np.float32))
+        zc = z_new[cand]
+        owner, ids, dist = self.index.query(self.tree.states, zc, self.r_neigh)
+        near = np.zeros(cand.size, bool)
+        near[owner[dist < self.r_discard]] = True
+        surv = np.flatnonzero(~near)
+        s = surv.size
+        if s == 0:
+            self.n_discarded += int(cand.size)
+            return e, (e, e, np.zeros(0, np.float32))
+        zs = zc[surv]
+        diff = zs[:, None, :] - zs[None, :, :]
+        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        low = self._strict_lower[:s, :s]
+        close = (d2 < self.r_discard ** 2) & low
+        keep = np.ones(s, bool)
+        if close.any():  # earlier candidates win, as if inserted one at a time
+            for i in np.flatnonzero(close.any(axis=1)):
+                if (close[i, :i] & keep[:i]).any():
+                    keep[i] = False
+        kept = np.flatnonzero(keep)
+        self.n_discarded += int(cand.size - kept.size)
+        kmap = np.full(cand.size, -1, np.int64)
+        kmap[surv[kept]] = np.arange(kept.size)
+        k_old = kmap[owner]
+        m = k_old >= 0
+        dk = d2[np.ix_(kept, kept)]
+        kk, jj = np.nonzero((dk <= self.r_neigh ** 2) & low[: kept.size, : kept.size])
+        pk = np.concatenate([k_old[m], kk])
+        pj = np.concatenate([ids[m], n0 + jj])
+        pd = np.concatenate([dist[m], np.sqrt(dk[kk, jj]).astype(np.float32)])
+        if kk.size:
+            order = np.argsort(pk, kind="stable")
+            pk, pj, pd = pk[order], pj[order], pd[order]
+        return cand[surv[kept]], (pk, pj, pd)
+
+    def insert(self, n0: int, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
+               pairs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Step 4 (and 5): insert the kept nodes in order, each with choose-parent and
+        rewiring; then record which of them connect to z_goal."""
+        tree, ck, eps = self.tree, self.checker, self.eps
+        pk, pj, pd = pairs
+        k_n = zk.shape[0]
+        diff = zk - tree.states[exp_parent]
+        d_exp = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
+        gdiff = zk - self.z_goal
+        d_goal = np.sqrt(np.einsum("ij,ij->i", gdiff, gdiff)).astype(np.float64)
+        near_goal = np.flatnonzero(d_goal <= self.goal_radius)
+        z_from, z_to = [zk[near_goal]], [np.broadcast_to(self.z_goal, (near_goal.size, self.dim))]
+        cp = rw = np.zeros(0, np.int64)
+        if self.cfg.rewire and pk.size:
+            init_cost = tree.cost[exp_parent] + d_exp
+            scr = screen_edges(tree.cost, n0, init_cost, exp_parent, pk, pj, pd, eps)
+            cp, rw = np.flatnonzero(scr.cp), np.flatnonzero(scr.rw)
+            if cp.size or rw.size:
+                z_j = tree.states[np.minimum(pj, n0 - 1)]
+                new_j = pj >= n0
+                z_j[new_j] = zk[pj[new_j] - n0]
+                z_from += [z_j[cp], zk[pk[rw]]]
+                z_to += [zk[pk[cp]], z_j[rw]]
+        n_goal = near_goal.size
+        valid, edge_act = ck.check_edges(np.concatenate(z_from), np.concatenate(z_to))
+        self.n_edge_checks += int(valid.size)
+        cp_ok = valid[n_goal: n_goal + cp.size]
+        rw_ok = valid[n_goal + cp.size:]
+        if not (cp_ok.any() or rw_ok.any()):
+            # nothing to choose or rewire: every node keeps its propagated parent
+            tree.add_many(zk, exp_parent, actions, EdgeKind.PROPAGATED, d_exp)
+        else:
+            cp_sel, rw_sel = cp[cp_ok], rw[rw_ok]
+            cp_act = edge_act[n_goal: n_goal + cp.size][cp_ok]
+            rw_act = edge_act[n_goal + cp.size:][rw_ok]
+            cp_rows = np.searchsorted(pk[cp_sel], np.arange(k_n + 1)).tolist()
+            rw_rows = np.searchsorted(pk[rw_sel], np.arange(k_n + 1)).tolist()
+            cp_j, cp_d = pj[cp_sel].tolist(), pd[cp_sel].astype(np.float64).tolist()
+            rw_j, rw_d = pj[rw_sel].tolist(), pd[rw_sel].astype(np.float64).tolist()
+            parents, lengths = exp_parent.tolist(), d_exp.tolist()
+            for k in range(k_n):
+                a0, a1 = cp_rows[k], cp_rows[k + 1]
+                if a1 > a0:
+                    parent, elen, act, kind = choose_parent(
+                        tree, parents[k], lengths[k], actions[k],
+                        cp_j[a0:a1], cp_d[a0:a1], cp_act[a0:a1], eps)
+                else:
+                    parent, elen, act, kind = (parents[k], lengths[k], actions[k],
+                                               EdgeKind.PROPAGATED)
+                i = tree.add(zk[k], parent, act, kind, elen)
+                b0, b1 = rw_rows[k], rw_rows[k + 1]
+                if b1 > b0:
+                    self.n_rewired += rewire(tree, i, rw_j[b0:b1], rw_d[b0:b1],
+                                             rw_act[b0:b1], eps)
+        self.selector.add_nodes(zk, n0 + pk, pj, d_goal)
+        g_ok = valid[:n_goal]
+        for k, a in zip(near_goal[g_ok].tolist(), edge_act[:n_goal][g_ok]):
+            self.goal_nodes.append(n0 + k)
+            self.goal_len.append(float(d_goal[k]))
+            self.goal_action.append(a)
+
+    def connect_goal(self, nodes: np.ndarray) -> None:
+        """Step 5 for given nodes (the root): record those within the goal radius whose edge
+        to z_goal is valid. New nodes are checked inside ``insert``, in its edge call."""
+        z = self.tree.states[nodes]
+        d = np.linalg.norm(z - self.z_goal, axis=1)
+        near = d <= self.goal_radius
+        if not near.any():
+            return
+        zn = z[near]
+        valid, act = self.checker.check_edges(zn, np.broadcast_to(self.z_goal, zn.shape))
+        self.n_edge_checks += int(valid.size)
+        for node, dist, a in zip(nodes[near][valid], d[near][valid], act[valid]):
+            self.goal_nodes.append(int(node))
+            self.goal_len.append(float(dist))
+            self.goal_action.append(a)
+
+    # --- solutions --------------------------------------------------------------------
+    def best_goal(self) -> tuple[int, float]:
+        """(index into goal_nodes, total cost) of the cheapest exact solution, or (-1, inf)."""
+        if not self.goal_nodes:
+            return -1, np.inf
+        total = self.tree.cost[self.goal_nodes] + np.asarray(self.goal_len)
+        i = int(np.argmin(total))
+        return i, float(total[i])
+
+    def optimal(self) -> bool:
+        """The best path already costs the straight-line lower bound: nothing to improve."""
+        _, c = self.best_goal()
+        return c <= self.lower_bound * (1 + 1e-9) + self.eps
+
+    def result(self) -> PlanResult:
+        tree = self.tree
+        common = dict(
+            n_nodes=tree.n, n_iter_done=self.n_iter_done,
+            n_rejected_density=self.n_rejected[REJECT_DENSITY],
+            n_rejected_variance=self.n_rejected[REJECT_VARIANCE],
+            n_rejected_bounds=self.n_rejected[REJECT_BOUNDS],
+            n_discarded=self.n_discarded, n_rewired=self.n_rewired,
+            n_edge_checks=self.n_edge_checks, time_s=self.time_s, planner="elast",
+            tree=tree.snapshot(self.selector.count))
+        if self.trivial:
+            return PlanResult(
+                status=PlanStatus.EXACT, latents=self.z_start[None].copy(),
+                actions=np.zeros((0, self.action_dim), np.float32),
+                edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=self.lower_bound,
+                trivial=True, message="start equals goal: trivial plan with no actions",
+                **common)
+        gi, total = self.best_goal()
+        if gi >= 0:
+            node = self.goal_nodes[gi]
+            path = tree.path_to(node)
+            latents = np.vstack([tree.states[path], self.z_goal[None]])
+            actions = np.vstack([tree.action[path[1:]], self.goal_action[gi][None]])
+            kinds = np.append(tree.kind[path[1:]], np.int8(EdgeKind.GOAL)).astype(np.int8)
+            status, cost, gdist, msg = PlanStatus.EXACT, total, 0.0, ""
+        else:
+            node = self.selector.closest
+            path = tree.path_to(node)
+            latents, actions = tree.states[path], tree.action[path[1:]]
+            kinds = tree.kind[path[1:]].astype(np.int8)
+            cost, gdist = float(tree.cost[node]), float(self.selector.closest_dist)
+            if node == 0:
+                status = PlanStatus.TIMEOUT
+                msg = "no node got closer to the goal than the start"
+            else:
+                status = PlanStatus.APPROXIMATE
+                msg = (f"goal not reached: the path ends {gdist:.4g} from z_goal "
+                       f"(goal radius {self.goal_radius:.4g})")
+                if gdist <= self.goal_radius:
+                    msg += "; nodes lie within the radius but no valid edge reaches z_goal"
+        latents = np.ascontiguousarray(latents, np.float32)
+        actions = np.ascontiguousarray(actions, np.float32)
+        res = PlanResult(status=status, latents=latents, actions=actions, edge_kinds=kinds,
+                         cost=cost, goal_distance=gdist, message=msg,
+                         replay_error=self.replay_error(latents, actions), **common)
+        log.debug("%s", res.summary())
+        return res
+
+    def replay_error(self, latents: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        if actions.shape[0] == 0:
+            return np.zeros(0, np.float32)
+        mean, _ = self.checker.predict(latents[:-1], actions)
+        return np.linalg.norm(mean - latents[1:], axis=1).astype(np.float32)
+
+
+def plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+         cfg: ElastCfg = ElastCfg(), ptc: Termination = None, *,
+         goal_radius: float | None = None) -> PlanResult:
+    """Plan one ELAST query in latent space, without OMPL.
+
+    Args:
+        model: a LatentModel (bound to its context).
+        z_start, z_goal: (D,) float32 latents.
+        cfg: ElastCfg (n_iter, probabilities, thresholds, ablations, seed...).
+        ptc: when to stop early: a callable returning True (checked before every batch),
+            a time limit in seconds, or None for all ``cfg.n_iter`` iterations.
+        goal_radius: overrides ``cfg.goal_radius``.
+
+    Returns:
+        PlanResult. ``result.tree`` holds the final tree.
+    """
+    return ElastSearch(model, z_start, z_goal, cfg, goal_radius=goal_radius).run(ptc)

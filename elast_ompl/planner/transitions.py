@@ -1,0 +1,152 @@
+"""The planner's view of a LatentModel: batched propagation and the rejection tests.
+
+One place defines what a valid transition is (METHOD.md sections 3 and 4), for ELAST's
+expansions and edges and for the stock planners' one-state propagator alike:
+
+* an expansion z -> z' = mean_m predict_m(z, a) is valid iff
+  log_density(z, z') >= thr(tau_t), variance(z, a) <= thr(tau_e) and z' lies in the
+  latent bounds;
+* an edge between two existing latents z_i -> z_j is valid iff
+  log_density(z_i, z_j) >= thr(tau_t) and variance(z_i, propose_action(z_i, z_j)) <= thr(tau_e).
+
+The variance of a transition is the variance across ensemble members, averaged over the
+latent dimensions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.protocols import Calibration, LatentModel
+
+__all__ = ["ModelOutputError", "TransitionChecker", "Expansion"]
+
+# Reasons a candidate expansion is rejected, as stored in Expansion.reason.
+OK, REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE = 0, 1, 2, 3
+
+
+class ModelOutputError(FloatingPointError):
+    """The model returned NaN/inf or an array of the wrong shape."""
+
+
+@dataclass
+class Expansion:
+    """The outcome of propagating B (z, a) pairs.
+
+    Attributes:
+        z_next: (B, D) float32, the ensemble mean (member 0 with single_model).
+        reason: (B,) int8: OK, REJECT_BOUNDS, REJECT_DENSITY or REJECT_VARIANCE
+            (the first test that failed, in that order).
+    """
+
+    z_next: np.ndarray
+    reason: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.reason == OK
+
+
+def _check(name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(arr)
+    if arr.shape != shape:
+        raise ModelOutputError(
+            f"model.{name} returned shape {arr.shape}, expected {shape} (see "
+            "elast_ompl.protocols.LatentModel; elast_ompl.testing.check_latent_model "
+            "checks a model against the protocol)")
+    if not np.isfinite(arr).all():
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        raise ModelOutputError(
+            f"model.{name} returned {bad} NaN/inf values for finite inputs; the model is "
+            "broken (corrupt weights or an input far outside its training data)")
+    return arr
+
+
+class TransitionChecker:
+    """Wraps a LatentModel with the thresholds of one configuration.
+
+    Args:
+        model: any LatentModel (bound to its context already).
+        cfg: supplies tau_t, tau_e, use_rejection and single_model.
+    """
+
+    def __init__(self, model: LatentModel, cfg: ElastCfg):
+        self.model = model
+        self.cal = Calibration.from_any(model.calibration)
+        self.dim = int(model.latent_dim)
+        self.action_dim = int(model.action_dim)
+        self.n_members = int(model.n_members)
+        self.use_rejection = bool(cfg.use_rejection)
+        self.single_model = bool(cfg.single_model)
+        self.use_variance = self.use_rejection and not self.single_model and self.n_members > 1
+        self.density_thr = float(self.cal.log_density_threshold(cfg.tau_t))
+        self.variance_thr = float(self.cal.variance_threshold(cfg.tau_e))
+        self.z_low = np.asarray(self.cal.z_low, np.float32).reshape(self.dim)
+        self.z_high = np.asarray(self.cal.z_high, np.float32).reshape(self.dim)
+        self.action_low = np.asarray(model.action_low, np.float32).reshape(self.action_dim)
+        self.action_high = np.asarray(model.action_high, np.float32).reshape(self.action_dim)
+        self.n_model_samples = 0  # samples passed through predict (a cost counter)
+
+    # --- one verb per model call, with the output checked -----------------------------
+    def predict(self, z: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, D), (B, A) -> mean (B, D) float32 and variance (B,) float32."""
+        b = z.shape[0]
+        self.n_model_samples += b
+        out = _check("predict", self.model.predict(z, a), (self.n_members, b, self.dim))
+        if self.single_model:
+            return np.asarray(out[0], np.float32), np.zeros(b, np.float32)
+        mean = out.mean(axis=0, dtype=np.float32)
+        var = out.var(axis=0, dtype=np.float32).mean(axis=1)
+        return mean, var
+
+    def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        return _check("log_density", self.model.log_density(z, z_next), (z.shape[0],))
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        return _check("propose_action", self.model.propose_action(z, z_next),
+                      (z.shape[0], self.action_dim)).astype(np.float32, copy=False)
+
+    # --- the tests --------------------------------------------------------------------
+    def in_bounds(self, z: np.ndarray) -> np.ndarray:
+        return np.all((z >= self.z_low) & (z <= self.z_high), axis=1)
+
+    def expand(self, z: np.ndarray, a: np.ndarray) -> Expansion:
+        """Propagate (B, D) latents with (B, A) actions and apply the rejection tests.
+
+        The density is evaluated only for candidates inside the bounds, and only when
+        rejection is on (it is the more expensive half of an expansion otherwise wasted).
+        """
+        z_next, var = self.predict(z, a)
+        reason = np.where(self.in_bounds(z_next), OK, REJECT_BOUNDS).astype(np.int8)
+        if self.use_rejection:
+            live = np.flatnonzero(reason == OK)
+            if live.size:
+                dens = self.log_density(z[live], z_next[live])
+                bad_d = dens < self.density_thr
+                reason[live[bad_d]] = REJECT_DENSITY
+                if self.use_variance:
+                    bad_v = ~bad_d & (var[live] > self.variance_thr)
+                    reason[live[bad_v]] = REJECT_VARIANCE
+        return Expansion(z_next=z_next, reason=reason)
+
+    def check_edges(self, z_from: np.ndarray, z_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Validity of K edges between existing latents, and the policy's action for each.
+
+        Returns:
+            valid: (K,) bool; actions: (K, A) float32 = propose_action(z_from, z_to).
+        """
+        k = z_from.shape[0]
+        if k == 0:
+            return np.zeros(0, bool), np.zeros((0, self.action_dim), np.float32)
+        actions = self.propose_action(z_from, z_to)
+        if not self.use_rejection:
+            return np.ones(k, bool), actions
+        valid = self.log_density(z_from, z_to) >= self.density_thr
+        if self.use_variance and valid.any():
+            live = np.flatnonzero(valid)
+            _, var = self.predict(z_from[live], actions[live])
+            valid[live[var > self.variance_thr]] = False
+        return valid, actions

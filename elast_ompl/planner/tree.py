@@ -1,0 +1,237 @@
+"""The search tree, stored in growing numpy arrays (no Python object per node).
+
+Node ``i`` has a latent ``states[i]``, a ``parent[i]`` (-1 for the root), the ``action[i]``
+that leads from its parent to it, the ``kind[i]`` of that edge, its length and the
+cost-to-come (sum of latent Euclidean edge lengths from the root). Children are kept in
+intrusive doubly linked lists (``first_child``, ``next_sibling``, ``prev_sibling``) so
+re-parenting is O(1) and a cost change reaches every descendant in O(subtree).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+__all__ = ["EdgeKind", "Tree", "TreeSnapshot"]
+
+
+class EdgeKind(IntEnum):
+    """How the edge into a node (or between two path states) was made."""
+
+    ROOT = 0  # the root has no incoming edge
+    PROPAGATED = 1  # sampled action, propagated with the ensemble mean: replays exactly
+    REWIRED = 2  # made by choose-parent or rewiring: the policy's proposal, never propagated
+    GOAL = 3  # the last edge of an exact path, node -> z_goal: the policy's proposal
+
+
+@dataclass(frozen=True)
+class TreeSnapshot:
+    """Copies of the tree's arrays (N nodes). Index 0 is the root.
+
+    Attributes:
+        states: (N, D) float32 latents.
+        parent: (N,) int32, -1 for the root.
+        cost: (N,) float64 cost-to-come.
+        action: (N, A) float32 action of the edge parent -> node (zeros at the root).
+        kind: (N,) int8 EdgeKind of that edge.
+        edge_length: (N,) float64 latent length of that edge.
+        neighbour_count: (N,) int32 tree nodes within r_neigh, the node itself included
+            (the sparse-selection weight is its inverse).
+    """
+
+    states: np.ndarray
+    parent: np.ndarray
+    cost: np.ndarray
+    action: np.ndarray
+    kind: np.ndarray
+    edge_length: np.ndarray
+    neighbour_count: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.states.shape[0])
+
+    def path_to(self, node: int) -> np.ndarray:
+        """Node indices from the root to ``node``."""
+        out = [node]
+        while self.parent[out[-1]] >= 0:
+            out.append(int(self.parent[out[-1]]))
+        return np.asarray(out[::-1], np.int64)
+
+
+class Tree:
+    """Array-backed tree with capacity doubling.
+
+    Args:
+        dim: latent dimension D; action_dim: A; capacity: initial number of node slots.
+    """
+
+    def __init__(self, dim: int, action_dim: int, capacity: int = 1024):
+        self.dim, self.action_dim = dim, action_dim
+        self.n = 0
+        cap = max(int(capacity), 16)
+        self.states = np.zeros((cap, dim), np.float32)
+        self.action = np.zeros((cap, action_dim), np.float32)
+        self.parent = np.full(cap, -1, np.int32)
+        self.kind = np.zeros(cap, np.int8)
+        self.cost = np.zeros(cap, np.float64)
+        self.edge_length = np.zeros(cap, np.float64)
+        self.first_child = np.full(cap, -1, np.int32)
+        self.next_sibling = np.full(cap, -1, np.int32)
+        self.prev_sibling = np.full(cap, -1, np.int32)
+
+    @property
+    def capacity(self) -> int:
+        return self.states.shape[0]
+
+    def reserve(self, n_total: int) -> None:
+        """Make room for ``n_total`` nodes (doubling, so appends are amortised O(1))."""
+        if n_total <= self.capacity:
+            return
+        cap = self.capacity
+        while cap < n_total:
+            cap *= 2
+        for name in ("states", "action", "parent", "kind", "cost", "edge_length",
+                     "first_child", "next_sibling", "prev_sibling"):
+            old = getattr(self, name)
+            fill = -1 if name in ("parent", "first_child", "next_sibling", "prev_sibling") else 0
+            new = np.full((cap,) + old.shape[1:], fill, old.dtype)
+            new[: self.n] = old[: self.n]
+            setattr(self, name, new)
+
+    def add_root(self, z: np.ndarray) -> int:
+        if self.n:
+            raise RuntimeError("the tree already has a root")
+        self.reserve(1)
+        self.states[0] = z
+        self.kind[0] = EdgeKind.ROOT
+        self.n = 1
+        return 0
+
+    def add(self, z: np.ndarray, parent: int, action: np.ndarray, kind: int,
+            edge_length: float) -> int:
+        """Append a node under ``parent``; returns its index."""
+        i = self.n
+        if i >= self.capacity:
+            self.reserve(i + 1)
+        self.states[i] = z
+        self.action[i] = action
+        self.kind[i] = kind
+        self.edge_length[i] = edge_length
+        self.cost[i] = self.cost[parent] + edge_length
+        self._link(i, parent)
+        self.n = i + 1
+        return i
+
+    def add_many(self, z: np.ndarray, parents: np.ndarray, actions: np.ndarray, kind: int,
+                 edge_length: np.ndarray) -> None:
+        """Append K nodes at once; every parent must already be in the tree."""
+        k = z.shape[0]
+        i0 = self.n
+        self.reserve(i0 + k)
+        sl = slice(i0, i0 + k)
+        self.states[sl] = z
+        self.action[sl] = actions
+        self.kind[sl] = kind
+        self.edge_length[sl] = edge_length
+        self.cost[sl] = self.cost[parents] + edge_length
+        for i, p in enumerate(parents.tolist(), start=i0):
+            self._link(i, p)
+        self.n = i0 + k
+
+    def _link(self, i: int, parent: int) -> None:
+        self.parent[i] = parent
+        head = int(self.first_child[parent])
+        self.next_sibling[i] = head
+        self.prev_sibling[i] = -1
+        if head >= 0:
+            self.prev_sibling[head] = i
+        self.first_child[parent] = i
+
+    def _unlink(self, i: int) -> None:
+        p, prev, nxt = int(self.parent[i]), int(self.prev_sibling[i]), int(self.next_sibling[i])
+        if prev >= 0:
+            self.next_sibling[prev] = nxt
+        else:
+            self.first_child[p] = nxt
+        if nxt >= 0:
+            self.prev_sibling[nxt] = prev
+
+    def reparent(self, i: int, new_parent: int, action: np.ndarray, edge_length: float) -> float:
+        """Make ``new_parent`` the parent of ``i`` through a REWIRED edge.
+
+        The caller guarantees the new cost is lower (so ``i`` cannot be an ancestor of
+        ``new_parent``: its descendants all cost more than it). Every descendant's cost drops
+        by the same amount. Returns that amount.
+        """
+        new_cost = self.cost[new_parent] + edge_length
+        delta = float(self.cost[i] - new_cost)
+        self._unlink(i)
+        self._link(i, new_parent)
+        self.action[i] = action
+        self.kind[i] = EdgeKind.REWIRED
+        self.edge_length[i] = edge_length
+        self.cost[i] = new_cost
+        self._shift_subtree_cost(i, delta)
+        return delta
+
+    def _shift_subtree_cost(self, i: int, delta: float) -> None:
+        fc, ns, cost = self.first_child, self.next_sibling, self.cost
+        stack = [int(fc[i])]
+        while stack:
+            c = stack.pop()
+            while c >= 0:
+                cost[c] -= delta
+                g = int(fc[c])
+                if g >= 0:
+                    stack.append(g)
+                c = int(ns[c])
+
+    def path_to(self, node: int) -> np.ndarray:
+        """Node indices from the root to ``node``."""
+        parent = self.parent
+        out = [int(node)]
+        while parent[out[-1]] >= 0:
+            out.append(int(parent[out[-1]]))
+            if len(out) > self.n:
+                raise RuntimeError("the tree has a cycle (a bug): path longer than the tree")
+        return np.asarray(out[::-1], np.int64)
+
+    def subtree(self, i: int) -> np.ndarray:
+        """Indices of ``i`` and all its descendants."""
+        out, stack = [], [int(i)]
+        fc, ns = self.first_child, self.next_sibling
+        while stack:
+            u = stack.pop()
+            out.append(u)
+            c = int(fc[u])
+            while c >= 0:
+                stack.append(c)
+                c = int(ns[c])
+        return np.asarray(out, np.int64)
+
+    def check_consistency(self, atol: float = 1e-6) -> None:
+        """Assert the invariants (tests and debugging): parents precede nothing cyclic,
+        costs equal parent cost plus edge length, child lists match parents."""
+        n = self.n
+        par = self.parent[:n]
+        assert par[0] == -1 and np.all(par[1:] >= 0) and np.all(par[1:] < n)
+        expect = self.cost[np.maximum(par, 0)] + self.edge_length[:n]
+        expect[0] = 0.0
+        assert np.allclose(self.cost[:n], expect, atol=atol), "cost != parent cost + edge"
+        seen = np.zeros(n, bool)
+        for u in self.subtree(0):
+            assert not seen[u], "node reached twice: the child lists are broken"
+            seen[u] = True
+        assert seen.all(), "some nodes are not reachable from the root"
+
+    def snapshot(self, neighbour_count: np.ndarray | None = None) -> TreeSnapshot:
+        n = self.n
+        return TreeSnapshot(
+            states=self.states[:n].copy(), parent=self.parent[:n].copy(),
+            cost=self.cost[:n].copy(), action=self.action[:n].copy(),
+            kind=self.kind[:n].copy(), edge_length=self.edge_length[:n].copy(),
+            neighbour_count=(np.zeros(n, np.int32) if neighbour_count is None
+                             else np.asarray(neighbour_count[:n], np.int32).copy()))

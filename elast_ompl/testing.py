@@ -1,0 +1,445 @@
+"""Test helpers shipped with the package: an analytic fake model, its environment, and a
+protocol checker for any LatentModel.
+
+* ``PointMassWorld``: a point mass in the square [-1, 1]^2 with a vertical wall at x = 0
+  from the bottom edge up to y = 0.4 (the gap is above). Actions in [-1, 1]^2 move it by
+  ``step`` * a; a move whose segment would cross the wall is blocked.
+* ``FakeLatentModel``: a LatentModel for that world whose latent is a fixed orthonormal
+  embedding of the position into D = 16 dimensions (configurable). Its ensemble mean is the
+  true dynamics but ignores the wall (clipped to the square only); its density forbids any
+  transition whose segment crosses the wall or that is longer than a step; its members
+  spread apart outside the data's support (|x|, |y| <= 0.9), so variance rejection has
+  work to do near the rim. Calibrated from its own random transitions with the percentile
+  rule of METHOD.md section 3.
+* ``PointMassEnv``: the world behind the gymnasium API (image observations,
+  ``info["success"]``), so MPC runs without a simulator.
+* ``check_latent_model``: checks any model against ``elast_ompl.protocols.LatentModel``.
+
+numpy only; nothing here imports gymnasium, torch or ompl.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from elast_ompl.protocols import Calibration
+
+__all__ = ["PointMassWorld", "FakeLatentModel", "PointMassEnv", "calibration_from_transitions",
+           "check_latent_model", "ModelCheckResult", "IMAGE_SHAPE"]
+
+IMAGE_SHAPE = (64, 64, 3)
+_PX_LO, _PX_HI = 4.0, 59.0  # pixel centres of x (or y) = -1 and +1: the dot never clips
+
+
+# --- the world ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PointMassWorld:
+    """Geometry and true dynamics of the point mass.
+
+    Attributes:
+        step: displacement per unit action.
+        wall_x: (x0, x1) the wall's horizontal extent; wall_top: its top y (it starts at -1).
+        support: the data's support, |x|, |y| <= support (random data is drawn there).
+    """
+
+    step: float = 0.15
+    wall_x: tuple[float, float] = (-0.05, 0.05)
+    wall_top: float = 0.4
+    support: float = 0.9
+
+    def in_wall(self, p: np.ndarray) -> np.ndarray:
+        """p: (B, 2) -> (B,) bool, inside the (closed) wall rectangle."""
+        x0, x1 = self.wall_x
+        return (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] <= self.wall_top)
+
+    def crosses_wall(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(B,) bool: the segment p -> q touches the wall rectangle (Liang-Barsky)."""
+        x0, x1 = self.wall_x
+        lo = np.array([x0, -1.0 - 1e-9])
+        hi = np.array([x1, self.wall_top])
+        d = q - p
+        t0 = np.zeros(p.shape[0])
+        t1 = np.ones(p.shape[0])
+        ok = np.ones(p.shape[0], bool)
+        for ax in range(2):
+            da = d[:, ax]
+            par = np.abs(da) < 1e-15
+            ok &= ~(par & ((p[:, ax] < lo[ax]) | (p[:, ax] > hi[ax])))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta = (lo[ax] - p[:, ax]) / da
+                tb = (hi[ax] - p[:, ax]) / da
+            tmin = np.where(par, -np.inf, np.minimum(ta, tb))
+            tmax = np.where(par, np.inf, np.maximum(ta, tb))
+            t0 = np.maximum(t0, tmin)
+            t1 = np.minimum(t1, tmax)
+        return ok & (t0 <= t1)
+
+    def dynamics(self, p: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """True next positions: a move into or across the wall is blocked (stays put)."""
+        q = np.clip(p + self.step * np.clip(a, -1.0, 1.0), -1.0, 1.0)
+        blocked = self.crosses_wall(p, q)
+        return np.where(blocked[:, None], p, q)
+
+    def sample_free(self, rng: np.random.Generator, n: int, extent: float | None = None
+                    ) -> np.ndarray:
+        """n positions uniform in |x|, |y| <= extent (default: support), outside the wall."""
+        e = self.support if extent is None else extent
+        out = np.zeros((0, 2))
+        while out.shape[0] < n:
+            p = rng.uniform(-e, e, (2 * n, 2))
+            out = np.vstack([out, p[~self.in_wall(p)]])
+        return out[:n]
+
+    def render(self, pos: np.ndarray) -> np.ndarray:
+        """pos: (2,) or (B, 2) -> (64, 64, 3) or (B, 64, 64, 3) uint8.
+
+        Red: a Gaussian dot at the position (sub-pixel exact); blue: the wall.
+        """
+        pos = np.asarray(pos, np.float64)
+        single = pos.ndim == 1
+        p = pos.reshape(-1, 2)
+        px = _PX_LO + (p + 1.0) * 0.5 * (_PX_HI - _PX_LO)  # (B, 2) in pixel units: (col, row)
+        grid = np.arange(64, dtype=np.float64)
+        gx = np.exp(-0.5 * ((grid[None, :] - px[:, :1]) / 1.2) ** 2)  # (B, 64) over columns
+        gy = np.exp(-0.5 * ((grid[None, :] - px[:, 1:]) / 1.2) ** 2)  # (B, 64) over rows
+        gx[np.abs(grid[None, :] - px[:, :1]) > 4.0] = 0.0
+        gy[np.abs(grid[None, :] - px[:, 1:]) > 4.0] = 0.0
+        img = np.zeros((p.shape[0], 64, 64, 3), np.uint8)
+        img[..., 0] = np.round(255.0 * gy[:, :, None] * gx[:, None, :]).astype(np.uint8)
+        img[..., 2] = self._wall_mask()[None] * 120
+        return img[0] if single else img
+
+    def _wall_mask(self) -> np.ndarray:
+        grid = np.arange(64)
+        x = (grid - _PX_LO) / (_PX_HI - _PX_LO) * 2.0 - 1.0
+        cols = (x >= self.wall_x[0]) & (x <= self.wall_x[1])
+        rows = x <= self.wall_top
+        return (rows[:, None] & cols[None, :]).astype(np.uint8)
+
+    def positions_from_images(self, images: np.ndarray) -> np.ndarray:
+        """Invert ``render``: the red dot's intensity centroid, (B, 64, 64, 3) -> (B, 2)."""
+        w = images[..., 0].astype(np.float64)
+        total = w.sum(axis=(1, 2))
+        if np.any(total <= 0):
+            raise ValueError("an image has no red dot: render it with PointMassWorld.render")
+        grid = np.arange(64, dtype=np.float64)
+        col = (w.sum(axis=1) * grid).sum(axis=1) / total
+        row = (w.sum(axis=2) * grid).sum(axis=1) / total
+        px = np.stack([col, row], axis=1)
+        return (px - _PX_LO) / (_PX_HI - _PX_LO) * 2.0 - 1.0
+
+
+def calibration_from_transitions(z: np.ndarray, z_next: np.ndarray, log_density: np.ndarray,
+                                 variance: np.ndarray, margin: float = 0.05) -> Calibration:
+    """METHOD.md section 3 on data transitions.
+
+    Args:
+        z, z_next: (N, D) consecutive data latents.
+        log_density: (N,) the density model's score of each data transition.
+        variance: (N,) the ensemble's predictive variance of each (z, a) of the data.
+        margin: the latent bounds are the data's range widened by this fraction of it.
+    """
+    zz = np.vstack([z, z_next])
+    lo, hi = zz.min(axis=0), zz.max(axis=0)
+    pad = margin * (hi - lo) + 1e-6
+    return Calibration(
+        d_avg=float(np.linalg.norm(z_next - z, axis=1).mean()),
+        z_low=(lo - pad).astype(np.float32), z_high=(hi + pad).astype(np.float32),
+        log_density_thresholds={t: float(np.percentile(log_density, t)) for t in (1, 2, 3, 5)},
+        variance_thresholds={t: float(np.percentile(variance, t)) for t in (95, 98, 99)})
+
+
+# --- the fake model -----------------------------------------------------------------------
+class FakeLatentModel:
+    """An analytic LatentModel of ``PointMassWorld`` (see the module docstring).
+
+    Args:
+        latent_dim: D >= 3 (the embedding plane plus room for the member spread).
+        n_members: ensemble members M.
+        world: the geometry.
+        n_calibration: random data transitions behind the calibration.
+        seed: fixes the embedding and the calibration data.
+        nan_after: testing aid: predict returns NaN once this many samples went through.
+    """
+
+    def __init__(self, latent_dim: int = 16, n_members: int = 3,
+                 world: PointMassWorld = PointMassWorld(), n_calibration: int = 20000,
+                 seed: int = 0, nan_after: int | None = None):
+        if latent_dim < 3:
+            raise ValueError("latent_dim must be at least 3")
+        self.world = world
+        self.latent_dim = int(latent_dim)
+        self.action_dim = 2
+        self.n_members = int(n_members)
+        self.action_low = -np.ones(2, np.float32)
+        self.action_high = np.ones(2, np.float32)
+        rng = np.random.default_rng(seed)
+        q, _ = np.linalg.qr(rng.normal(size=(latent_dim, latent_dim)))
+        self._embed = q[:, :2].astype(np.float32)  # (D, 2) orthonormal columns
+        self._offset = rng.normal(0.0, 0.3, latent_dim).astype(np.float32)
+        # member offsets: orthogonal to the plane, summing to zero, mean-over-dims variance 1
+        if n_members > 1:
+            u = rng.normal(size=(n_members, latent_dim - 2)) @ q[:, 2:].T
+            u -= u.mean(axis=0)
+            u /= np.sqrt(u.var(axis=0).mean())
+        else:
+            u = np.zeros((1, latent_dim))
+        self._members = u.astype(np.float32)  # (M, D)
+        self.max_step = world.step * np.sqrt(2.0)
+        self.nan_after = nan_after
+        self.n_predicted = 0
+        self.calibration = self._calibrate(rng, n_calibration)
+
+    # geometry <-> latent
+    def embed(self, p: np.ndarray) -> np.ndarray:
+        """(B, 2) positions -> (B, D) float32 latents."""
+        return (np.asarray(p, np.float32) @ self._embed.T + self._offset).astype(np.float32)
+
+    def positions(self, z: np.ndarray) -> np.ndarray:
+        """(B, D) latents -> (B, 2) positions (orthogonal projection onto the plane)."""
+        return ((np.asarray(z, np.float32) - self._offset) @ self._embed).astype(np.float64)
+
+    def render(self, pos: np.ndarray) -> np.ndarray:
+        return self.world.render(pos)
+
+    def spread(self, p: np.ndarray) -> np.ndarray:
+        """(B,) member spread: small on the data's support, growing over the rim."""
+        out = np.maximum(np.abs(p).max(axis=1) - self.world.support, 0.0)
+        return 0.01 + 2.0 * out
+
+    # protocol
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        images = np.asarray(images)
+        if images.ndim != 4 or images.shape[1:] != IMAGE_SHAPE or images.dtype != np.uint8:
+            raise ValueError(f"images must be (B, 64, 64, 3) uint8, got {images.shape} "
+                             f"{images.dtype}")
+        return self.embed(self.world.positions_from_images(images))
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        p = self.positions(z)
+        q = np.clip(p + self.world.step * np.clip(np.asarray(a, np.float64), -1.0, 1.0),
+                    -1.0, 1.0)
+        mean = self.embed(q)
+        s = self.spread(q).astype(np.float32)
+        out = mean[None] + s[None, :, None] * self._members[:, None, :]
+        self.n_predicted += z.shape[0]
+        if self.nan_after is not None and self.n_predicted > self.nan_after:
+            out[:] = np.nan
+        return out.astype(np.float32)
+
+    def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        z, z_next = np.asarray(z, np.float32), np.asarray(z_next, np.float32)
+        p, q = self.positions(z), self.positions(z_next)
+        off = (np.linalg.norm(z_next - self.embed(q), axis=1)
+               + np.linalg.norm(z - self.embed(p), axis=1))
+        step = np.linalg.norm(q - p, axis=1)
+        score = -((step / self.max_step) ** 2) - (off / 0.01) ** 2
+        bad = self.world.crosses_wall(p, q) | (step > self.max_step * 1.001)
+        return np.where(bad, -100.0, score).astype(np.float32)
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        d = self.positions(z_next) - self.positions(z)
+        return np.clip(d / self.world.step, -1.0, 1.0).astype(np.float32)
+
+    def bind_context(self, context_image: np.ndarray | None) -> "FakeLatentModel":
+        if context_image is not None:
+            raise ValueError("FakeLatentModel takes no context image; pass None")
+        return self
+
+    def _calibrate(self, rng: np.random.Generator, n: int) -> Calibration:
+        p = self.world.sample_free(rng, n)
+        a = rng.uniform(-1.0, 1.0, (n, 2))
+        q = self.world.dynamics(p, a)
+        z, z_next = self.embed(p), self.embed(q)
+        members = self.predict(z, a)
+        self.n_predicted = 0
+        var = members.var(axis=0).mean(axis=1)
+        return calibration_from_transitions(z, z_next, self.log_density(z, z_next), var)
+
+
+# --- the environment ----------------------------------------------------------------------
+class PointMassEnv:
+    """``PointMassWorld`` behind the gymnasium API (reset/step, 5-tuple), numpy only.
+
+    Observations are (64, 64, 3) uint8 renders. ``info`` has "pos" and "success" (the point
+    is within ``success_radius`` of the goal). ``terminated`` on success, ``truncated``
+    after ``max_steps``.
+
+    Args:
+        start, goal: (2,) positions; reset(options={"start": ..., "goal": ...}) overrides.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, start=(-0.6, -0.6), goal=(0.6, -0.6), world: PointMassWorld = PointMassWorld(),
+                 success_radius: float = 0.06, max_steps: int = 200):
+        self.world = world
+        self.start = np.asarray(start, np.float64)
+        self.goal = np.asarray(goal, np.float64)
+        self.success_radius = float(success_radius)
+        self.max_steps = int(max_steps)
+        self.action_low = -np.ones(2, np.float32)
+        self.action_high = np.ones(2, np.float32)
+        self.pos = self.start.copy()
+        self.t = 0
+
+    def goal_image(self) -> np.ndarray:
+        return self.world.render(self.goal)
+
+    def render(self) -> np.ndarray:
+        return self.world.render(self.pos)
+
+    def _info(self) -> dict:
+        dist = float(np.linalg.norm(self.pos - self.goal))
+        return {"pos": self.pos.copy(), "goal_distance": dist,
+                "success": dist <= self.success_radius}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = options or {}
+        if "start" in options:
+            self.start = np.asarray(options["start"], np.float64)
+        if "goal" in options:
+            self.goal = np.asarray(options["goal"], np.float64)
+        self.pos = self.start.copy()
+        self.t = 0
+        return self.render(), self._info()
+
+    def step(self, action):
+        a = np.asarray(action, np.float64).reshape(1, 2)
+        self.pos = self.world.dynamics(self.pos[None], a)[0]
+        self.t += 1
+        info = self._info()
+        return (self.render(), -info["goal_distance"], bool(info["success"]),
+                self.t >= self.max_steps, info)
+
+    def close(self) -> None:
+        pass
+
+
+# --- the protocol checker -----------------------------------------------------------------
+@dataclass
+class ModelCheckResult:
+    """What ``check_latent_model`` verified.
+
+    Attributes:
+        checks: the checks that passed, one line each.
+        us_per_sample: predict + log_density cost per sample, by batch size.
+    """
+
+    checks: list[str] = field(default_factory=list)
+    us_per_sample: dict[int, float] = field(default_factory=dict)
+
+
+def check_latent_model(model, n: int = 16, context_image: np.ndarray | None = None,
+                       seed: int = 0) -> ModelCheckResult:
+    """Check a model against ``elast_ompl.protocols.LatentModel``.
+
+    Attributes, the shapes and dtypes of every call for batch sizes 1, 3 and ``n``,
+    determinism, agreement across batch sizes, finite outputs, and the calibration
+    (d_avg > 0, z_low < z_high, a threshold for every tau_t in {1, 2, 3, 5} and tau_e in
+    {95, 98, 99}).
+
+    Args:
+        model: the model; a context model is bound with ``context_image`` first.
+
+    Raises:
+        AssertionError listing every failed check.
+    """
+    failures: list[str] = []
+    res = ModelCheckResult()
+
+    def check(cond: bool, what: str) -> bool:
+        (res.checks if cond else failures).append(what)
+        return cond
+
+    def finish() -> ModelCheckResult:
+        if failures:
+            raise AssertionError("the model does not satisfy the LatentModel protocol:\n  - "
+                                 + "\n  - ".join(failures))
+        return res
+
+    try:
+        model = model.bind_context(context_image)
+    except Exception as e:  # noqa: BLE001 - reported, not hidden
+        check(False, f"bind_context({'None' if context_image is None else 'image'}) raised "
+                     f"{type(e).__name__}: {e}")
+        return finish()
+    for name in ("latent_dim", "action_dim", "n_members"):
+        v = getattr(model, name, None)
+        check(isinstance(v, (int, np.integer)) and v > 0, f"{name} is a positive int (got {v!r})")
+    if failures:
+        return finish()
+    d, a_dim, m = int(model.latent_dim), int(model.action_dim), int(model.n_members)
+    lo, hi = getattr(model, "action_low", None), getattr(model, "action_high", None)
+    ok = (isinstance(lo, np.ndarray) and isinstance(hi, np.ndarray) and lo.shape == (a_dim,)
+          and hi.shape == (a_dim,) and lo.dtype == np.float32 and hi.dtype == np.float32)
+    if check(ok, f"action_low/action_high are ({a_dim},) float32 arrays"):
+        check(bool(np.all(lo < hi)), "action_low < action_high")
+    try:
+        cal = Calibration.from_any(model.calibration)
+    except Exception as e:  # noqa: BLE001
+        check(False, f"calibration is a calibration record ({type(e).__name__}: {e})")
+        return finish()
+    check(np.isfinite(cal.d_avg) and cal.d_avg > 0, f"calibration.d_avg > 0 (got {cal.d_avg})")
+    zl, zh = np.asarray(cal.z_low), np.asarray(cal.z_high)
+    if check(zl.shape == (d,) and zh.shape == (d,), f"z_low and z_high have shape ({d},)"):
+        check(bool(np.all(zl < zh)), "z_low < z_high in every dimension")
+    for t in (1, 2, 3, 5):
+        v = cal.log_density_thresholds.get(t)
+        check(v is not None and np.isfinite(v), f"log-density threshold for tau_t={t}")
+    for t in (95, 98, 99):
+        v = cal.variance_thresholds.get(t)
+        check(v is not None and np.isfinite(v) and v >= 0, f"variance threshold for tau_e={t}")
+    if failures:
+        return finish()
+
+    rng = np.random.default_rng(seed)
+    sizes = sorted({1, 3, int(n)})
+    bmax = sizes[-1]
+    img = rng.integers(0, 256, (bmax,) + IMAGE_SHAPE, dtype=np.uint8)
+    z = rng.uniform(zl, zh, (bmax, d)).astype(np.float32)
+    z2 = (z + rng.normal(0, cal.d_avg, (bmax, d))).astype(np.float32)
+    act = rng.uniform(lo, hi, (bmax, a_dim)).astype(np.float32)
+    calls = {
+        "encode": (lambda b: model.encode(img[:b]), lambda b: (b, d)),
+        "predict": (lambda b: model.predict(z[:b], act[:b]), lambda b: (m, b, d)),
+        "log_density": (lambda b: model.log_density(z[:b], z2[:b]), lambda b: (b,)),
+        "propose_action": (lambda b: model.propose_action(z[:b], z2[:b]), lambda b: (b, a_dim)),
+    }
+    for name, (call, shape) in calls.items():
+        full = None
+        for b in sizes:
+            try:
+                out, again = call(b), call(b)
+            except Exception as e:  # noqa: BLE001
+                check(False, f"{name} with batch {b} raised {type(e).__name__}: {e}")
+                break
+            out, again = np.asarray(out), np.asarray(again)
+            if not check(out.shape == shape(b) and out.dtype == np.float32,
+                         f"{name}(batch {b}) -> {shape(b)} float32 (got {out.shape} {out.dtype})"):
+                break
+            if not check(bool(np.isfinite(out).all()), f"{name}(batch {b}) is finite (no NaN/inf)"):
+                break
+            check(np.array_equal(out, again), f"{name}(batch {b}) is deterministic")
+            if b == bmax:
+                full = out
+        if full is not None and not failures:
+            rows = [call(1)]
+            first = np.asarray(rows[0])
+            ref = full[:, :1] if name == "predict" else full[:1]
+            check(np.allclose(first, ref, rtol=1e-4, atol=1e-4),
+                  f"{name} gives the same row for batch 1 and batch {bmax}")
+    if not failures:
+        for b in (1, 64):
+            zb = np.repeat(z[:1], b, 0)
+            ab = np.repeat(act[:1], b, 0)
+            t0 = time.perf_counter()
+            reps = 20
+            for _ in range(reps):
+                model.predict(zb, ab)
+                model.log_density(zb, zb)
+            res.us_per_sample[b] = (time.perf_counter() - t0) / reps / b * 1e6
+    return finish()

@@ -1,0 +1,165 @@
+"""The gymnasium surface of the block environments: registration, spaces, tasks, determinism."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+import envs  # noqa: E402
+from envs.block import BLOCK_RGB  # noqa: E402
+
+pytestmark = pytest.mark.pybullet
+
+NAMES = list(envs.ENV_IDS)
+CONTEXT_DIMS = {"BlockS": 0, "BlockAsym": 0, "BlockParam": 1, "BlockParam8": 40}
+STEP_LIMITS = {"BlockS": 100, "BlockAsym": 100, "BlockParam": 50, "BlockParam8": 100}
+
+
+@pytest.fixture(params=NAMES)
+def name(request) -> str:
+    return request.param
+
+
+@pytest.fixture
+def env(name):
+    e = envs.make(name)
+    yield e
+    e.close()
+
+
+def test_registered_ids_and_resolution():
+    for short, env_id in envs.ENV_IDS.items():
+        assert env_id in gym.registry
+        assert envs.resolve_env_id(short) == env_id
+        assert envs.resolve_env_id(short.upper()) == env_id
+        assert envs.resolve_env_id(env_id) == env_id
+        assert envs.resolve_env_id(env_id.split("/")[1]) == env_id
+        assert envs.short_name(env_id) == short
+    with pytest.raises(ValueError, match="known: BlockS .*BlockAsym.*BlockParam.*BlockParam8"):
+        envs.resolve_env_id("BlockZ")
+
+
+def test_make_passes_overrides_and_keeps_time_limit():
+    env = envs.make("blocks", max_steps=7)
+    try:
+        assert env.unwrapped.max_steps == 7 and env.spec.max_episode_steps == 7
+        env.reset(seed=0)
+        for t in range(7):
+            _, _, term, trunc, _ = env.step(np.zeros(2, np.float32))
+            assert not term
+        assert trunc
+    finally:
+        env.close()
+
+
+def test_check_env(env):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_spaces_info_and_limits(env, name):
+    u = env.unwrapped
+    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
+    assert u.max_steps == STEP_LIMITS[name]
+    obs, info = env.reset(seed=1)
+    assert obs.dtype == np.uint8 and obs.shape == (64, 64, 3)
+    assert info["state"].dtype == np.float32
+    assert info["state"].shape == (2 + CONTEXT_DIMS[name],)
+    assert len(u.state_names) == info["state"].shape[0]
+    assert isinstance(info["success"], bool)
+    if CONTEXT_DIMS[name]:
+        np.testing.assert_array_equal(info["state"][2:], u.context)
+
+
+def test_task_fields_and_images(env, name):
+    u = env.unwrapped
+    task = u.sample_task(np.random.default_rng(3))
+    assert task.difficulty == u.default_difficulty
+    assert task.start.shape == task.goal.shape == (2,)
+    assert task.start.dtype == task.goal.dtype == np.float32
+    assert task.goal_image.shape == (64, 64, 3) and task.goal_image.dtype == np.uint8
+    np.testing.assert_array_equal(task.goal_image, u.render_state(task.goal, task.context))
+    if CONTEXT_DIMS[name]:
+        assert task.context.shape == (CONTEXT_DIMS[name],) and task.context.dtype == np.float32
+        assert task.context_image.shape == (64, 64, 3)
+        assert not np.all(task.context_image == BLOCK_RGB, axis=-1).any()  # no block in it
+    else:
+        assert task.context is None and task.context_image is None
+    obs, info = env.reset(seed=0, options={"task": task})
+    np.testing.assert_array_equal(obs, u.render_state(task.start))
+    np.testing.assert_array_equal(info["state"][:2], task.start)
+    np.testing.assert_array_equal(u.context_image(), u.render_state(np.array([99.0, 99.0])))
+    block = np.all(obs == BLOCK_RGB, axis=-1)
+    rows, cols = np.nonzero(block)
+    assert 4 <= np.ptp(rows) + 1 <= 5 and 4 <= np.ptp(cols) + 1 <= 5  # about 5 px wide
+    with pytest.raises(ValueError, match="difficulty"):
+        u.sample_task(np.random.default_rng(0), "impossible")
+
+
+def test_same_seed_same_task_same_images(name):
+    a, b = envs.make(name), envs.make(name)
+    try:
+        ta = a.unwrapped.sample_task(np.random.default_rng(11))
+        tb = b.unwrapped.sample_task(np.random.default_rng(11))
+        for field in ("start", "goal", "goal_image"):
+            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
+        if ta.context is not None:
+            np.testing.assert_array_equal(ta.context, tb.context)
+            np.testing.assert_array_equal(ta.context_image, tb.context_image)
+        oa, _ = a.reset(seed=5)
+        ob, _ = b.reset(seed=5)
+        np.testing.assert_array_equal(oa, ob)
+        actions = np.random.default_rng(2).uniform(-1, 1, (40, 2)).astype(np.float32)
+        for act in actions:
+            oa, ra, _, _, ia = a.step(act)
+            ob, rb, _, _, ib = b.step(act)
+            np.testing.assert_array_equal(oa, ob)
+            np.testing.assert_array_equal(ia["state"], ib["state"])
+            assert ra == rb
+        # history does not leak into a new episode: the same task replays bitwise
+        for env in (a, b):
+            env.reset(seed=0, options={"task": ta})
+        first = [a.step(act)[4]["state"] for act in actions[:10]]
+        a.reset(seed=0, options={"task": ta})
+        again = [a.step(act)[4]["state"] for act in actions[:10]]
+        np.testing.assert_array_equal(np.stack(first), np.stack(again))
+    finally:
+        a.close()
+        b.close()
+
+
+def test_success_terminates_and_truncation(env, name):
+    u = env.unwrapped
+    task = u.sample_task(np.random.default_rng(4), "easy")
+    env.reset(seed=0, options={"task": task})
+    for _ in range(20):
+        pos = u.block_position
+        a = np.clip((task.goal - pos) / u.cfg.max_step, -1, 1).astype(np.float32)
+        _, reward, term, trunc, info = env.step(a)
+        assert reward == pytest.approx(-np.linalg.norm(info["state"][:2] - task.goal), abs=1e-5)
+        if term:
+            break
+    assert term and info["success"] and not trunc
+    assert np.linalg.norm(info["state"][:2] - task.goal) <= u.cfg.goal_tol
+    env.reset(seed=0, options={"start": task.start, "goal": np.array([9.0, 9.0])})
+    for t in range(u.max_steps):
+        _, _, term, trunc, info = u.step(np.zeros(2, np.float32))
+        assert not term and trunc == (t == u.max_steps - 1)
+    assert not info["success"]
+
+
+def test_reset_rejects_bad_input(env, name):
+    u = env.unwrapped
+    with pytest.raises(ValueError, match="not a free block position"):
+        env.reset(options={"start": np.array([5.0, 0.0])})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        u.step(np.array([np.nan, 0.0], np.float32))
+    if not CONTEXT_DIMS[name]:
+        with pytest.raises(ValueError, match="no context"):
+            u.render_state(np.zeros(2), context=np.zeros(1))

@@ -1,0 +1,238 @@
+"""Training tier: losses decrease, bundles round-trip, bad bundles and NaNs are refused."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from training import BundleError, as_training_data, load_bundle, profile, train
+from training.bundle import build_modules
+from training.fit import fit
+
+pytestmark = pytest.mark.training
+
+
+def _modules(data, kind="cpc"):
+    cfg = profile("tiny", encoder_kind=kind, use_context=data.has_context)
+    mean = data.mean_image()
+    m = build_modules(cfg, action_dim=2, mean_image=mean,
+                      context_mean_image=data.mean_context_image(),
+                      step_mean=np.zeros(16), step_std=np.full(16, 0.1),
+                      pixel_std=data.pixel_std(mean))
+    return cfg, m
+
+
+def _first_last(losses, n=5):
+    return float(np.mean(losses[:n])), float(np.mean(losses[-n:]))
+
+
+@pytest.mark.parametrize("kind", ["cpc", "vae", "vae_dyn"])
+def test_encoder_loss_decreases(dot_data, kind):
+    torch.manual_seed(0)
+    cfg, m = _modules(dot_data, kind)
+    if kind == "vae_dyn":
+        from dataclasses import replace
+        from training.models import VAEEncoder
+        m["encoder"] = VAEEncoder(replace(cfg.vae, dynamics_weight=1.0), 3, 2)
+    enc, norm = m["encoder"], m["normaliser"]
+    opt = torch.optim.Adam(enc.parameters(), lr=1e-3 if kind == "cpc" else 3e-3)
+    losses = []
+    ep, t, _ = dot_data.sample_windows(16, 1)  # one fixed batch: the loss must fall on it
+    imgs, acts = dot_data.windows(ep, t, 1)
+    x = norm(torch.from_numpy(imgs.reshape(-1, 64, 64, 3)))
+    for it in range(30):
+        loss, metrics = enc.loss(x, torch.from_numpy(acts), min(1.0, it / 10))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(metrics["infonce"] if kind == "cpc" else metrics["recon"])
+    first, last = _first_last(losses)
+    assert last < (0.8 if kind == "cpc" else 0.9) * first, (first, last)
+
+
+def test_mlp_losses_decrease(dot_data):
+    torch.manual_seed(0)
+    _, m = _modules(dot_data)
+    z = torch.randn(512, 16)
+    a = torch.rand(512, 2) * 2 - 1
+    zn = z + 0.1 * torch.tanh(z[:, :2].sum(-1, keepdim=True) + a.sum(-1, keepdim=True))
+    for name, lossf in [
+        ("ensemble", lambda i: m["ensemble"].loss(torch.cat([z, a], 1)[i].expand(3, -1, -1),
+                                                   zn[i].expand(3, -1, -1))),
+        ("density", lambda i: m["density"].loss(z[i], zn[i])),
+        ("policy", lambda i: m["policy"].loss(z[i], zn[i], a[i])),
+    ]:
+        opt = torch.optim.Adam(m[name].parameters(), lr=1e-3)
+        losses = []
+        for _ in range(150):
+            idx = torch.randint(0, 512, (64,))
+            loss, _ = lossf(idx)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        first, last = _first_last(losses, 10)
+        assert last < 0.9 * first, (name, first, last)
+
+
+def test_context_ae_loss_decreases(dot_ctx_data):
+    torch.manual_seed(0)
+    _, m = _modules(dot_ctx_data)
+    ae, norm = m["context_ae"], m["context_normaliser"]
+    opt = torch.optim.Adam(ae.parameters(), lr=1e-3)
+    x = norm(torch.from_numpy(dot_ctx_data.context_images))
+    losses = []
+    for _ in range(40):
+        loss, _ = ae.loss(x)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.7 * losses[0]
+
+
+def test_bundle_round_trip(tiny_bundle, dot_data):
+    model = load_bundle(tiny_bundle, env_id="synthetic/Dot-v0")
+    z = model.encode(dot_data.obs[0])
+    assert z.shape == (9, 16) and z.dtype == np.float32
+    a = dot_data.actions[0]
+    pred = model.predict(z[:-1], a)
+    assert pred.shape == (3, 8, 16) and pred.dtype == np.float32
+    again = load_bundle(tiny_bundle)
+    np.testing.assert_array_equal(pred, again.predict(z[:-1], a))
+    np.testing.assert_array_equal(model.log_density(z[:-1], z[1:]),
+                                  again.log_density(z[:-1], z[1:]))
+    cal = model.calibration
+    assert set(cal.log_density_thresholds) == {1, 2, 3, 5}
+    assert set(cal.variance_thresholds) == {95, 98, 99}
+    assert cal.d_avg > 0 and np.all(cal.z_low < cal.z_high)
+    assert cal.r_neigh == pytest.approx(1.5 * cal.d_avg)
+    # thresholds reject about tau_t percent of the training transitions
+    zz = model.encode(dot_data.obs.reshape(-1, 64, 64, 3)).reshape(30, 9, 16)
+    logd = model.log_density(zz[:, :-1].reshape(-1, 16), zz[:, 1:].reshape(-1, 16))
+    assert abs((logd < cal.log_density_thresholds[5]).mean() - 0.05) < 0.02
+
+
+def test_trained_model_satisfies_protocol(tiny_bundle):
+    from elast_ompl.testing import check_latent_model
+    check_latent_model(load_bundle(tiny_bundle))
+
+
+def test_context_bundle(tmp_path, dot_ctx_data):
+    out = tmp_path / "ctx"
+    train(dot_ctx_data, out, profile("tiny", use_context=True), progress=False)
+    model = load_bundle(out)
+    with pytest.raises(RuntimeError, match="bind_context"):
+        model.encode(dot_ctx_data.obs[0])
+    with pytest.raises(ValueError, match="context image"):
+        model.bind_context(None)
+    b0 = model.bind_context(dot_ctx_data.context_images[0])
+    b1 = model.bind_context(dot_ctx_data.context_images[1])
+    z0, z1 = b0.encode(dot_ctx_data.obs[0]), b1.encode(dot_ctx_data.obs[0])
+    assert not np.allclose(z0, z1)  # the context changes the encoding
+    assert b0.predict(z0, np.zeros((9, 2), np.float32)).shape == (3, 9, 16)
+
+
+def test_wrong_env_refused(tiny_bundle):
+    with pytest.raises(BundleError, match="not for elast/BlockS-v0"):
+        load_bundle(tiny_bundle, env_id="elast/BlockS-v0")
+
+
+def test_mismatched_config_refused(tiny_bundle, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_bundle, bad)
+    conf = json.loads((bad / "config.json").read_text())
+    conf["train_cfg"]["ensemble"]["hidden"] = [32, 32, 32]
+    (bad / "config.json").write_text(json.dumps(conf))
+    with pytest.raises(BundleError, match="do not match config.json"):
+        load_bundle(bad)
+
+
+def test_corrupt_or_incomplete_bundle_refused(tiny_bundle, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_bundle, bad)
+    with open(bad / "weights.pt", "ab") as f:
+        f.write(b"x")
+    with pytest.raises(BundleError, match="checksum"):
+        load_bundle(bad)
+    (bad / "config.json").unlink()
+    with pytest.raises(BundleError, match="config.json is missing"):
+        load_bundle(bad)
+    with pytest.raises(BundleError, match="no model bundle"):
+        load_bundle(tmp_path / "nowhere")
+
+
+def test_nan_inputs_and_outputs_raise(tiny_bundle):
+    model = load_bundle(tiny_bundle)
+    z = np.zeros((4, 16), np.float32)
+    a = np.zeros((4, 2), np.float32)
+    z_nan = z.copy()
+    z_nan[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        model.predict(z_nan, a)
+    with pytest.raises(ValueError, match=r"shape \(B, 16\)"):
+        model.log_density(z[:, :8], z)
+    with pytest.raises(ValueError, match="uint8"):
+        model.encode(np.zeros((2, 64, 64, 3), np.float32))
+    with pytest.raises(ValueError, match="images\\[None\\]"):
+        model.encode(np.zeros((64, 64, 3), np.uint8))
+    model._ensemble.layers[0][0][:] = np.nan
+    with pytest.raises(FloatingPointError, match="corrupt"):
+        model.predict(z, a)
+
+
+def test_collapse_is_detected(tmp_path):
+    from synthetic import dot_dataset
+    ds = dot_dataset(10, 4)
+    ds.obs[:] = ds.obs[0, 0]  # every frame the same: nothing to learn
+    with pytest.raises(FloatingPointError, match="collapsed"):
+        train(as_training_data(ds), tmp_path / "c", profile("tiny"), progress=False)
+
+
+def test_fit_resumes_bitwise(tmp_path):
+    def run(work, stop_at=None):
+        torch.manual_seed(0)
+        net = torch.nn.Linear(4, 1)
+        target = torch.randn(256, 1)
+        x = torch.randn(256, 4)
+
+        def step(it):
+            if it == stop_at:
+                raise KeyboardInterrupt
+            idx = torch.randint(0, 256, (16,))
+            loss = (net(x[idx]) - target[idx]).pow(2).mean()
+            return loss, {"mse": loss.item()}
+        fit("lin", net, step, 30, 1e-2, work, checkpoint_every=5, progress=False)
+        return net.weight.detach().clone()
+
+    whole = run(tmp_path / "a")
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "b", stop_at=17)
+    assert (tmp_path / "b" / "lin.ckpt").exists()
+    resumed = run(tmp_path / "b")
+    torch.testing.assert_close(whole, resumed, rtol=0, atol=0)
+
+
+def test_interrupted_training_resumes(tmp_path, dot_data, monkeypatch):
+    import training.pipeline as pipeline
+    real_fit = pipeline.fit
+
+    def failing_fit(stage, *a, **kw):
+        if stage == "density":
+            raise KeyboardInterrupt
+        return real_fit(stage, *a, **kw)
+    monkeypatch.setattr(pipeline, "fit", failing_fit)
+    with pytest.raises(KeyboardInterrupt):
+        train(dot_data, tmp_path / "m", profile("tiny"), progress=False)
+    with pytest.raises(BundleError, match="interrupted"):
+        load_bundle(tmp_path / "m")
+    with pytest.raises(RuntimeError, match="another config"):
+        train(dot_data, tmp_path / "m", profile("tiny", seed=3), progress=False)
+    monkeypatch.setattr(pipeline, "fit", real_fit)
+    r = train(dot_data, tmp_path / "m", profile("tiny"), progress=False)
+    assert "encoder" not in r.stage_seconds or r.stage_seconds["encoder"] < 0.5  # resumed
+    load_bundle(tmp_path / "m")

@@ -1,0 +1,21 @@
+"""PyTorch side of ELAST: the CPC encoder, dynamics ensemble, NCE density and policy.
+
+Quick start::
+
+    from training import load_bundle, train, profile, as_training_data
+    model = load_bundle("models/BlockS")           # a LatentModel for the planner
+    z = model.encode(images)                        # (B, 64, 64, 3) uint8 -> (B, 16)
+
+Never imports ``elast_ompl`` or ``ompl``; ``TrainedLatentModel`` satisfies the planner's
+protocol structurally.
+"""
+
+from training.bundle import BundleError, load_bundle
+from training.config import TrainCfg, profile
+from training.data import TrainingData, as_training_data
+from training.pipeline import TrainResult, train
+from training.runtime import ModelCalibration, TrainedLatentModel
+
+__all__ = ["BundleError", "load_bundle", "TrainCfg", "profile", "TrainingData",
+           "as_training_data", "TrainResult", "train", "ModelCalibration",
+           "TrainedLatentModel"]

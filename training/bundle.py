@@ -1,0 +1,173 @@
+"""The model bundle on disk, and loading it as a TrainedLatentModel.
+
+A bundle is a directory::
+
+    config.json        format, env id, the TrainCfg, shapes, sha256 of weights.pt
+    weights.pt         state dicts of every module (torch.save)
+    calibration.json   METHOD.md section 3: d_avg, r_neigh, r_discard, bounds, thresholds
+    fingerprint.json   the training dataset's identity (env, seed, size, shard checksums)
+    metrics/*.csv      per-step training metrics of every stage
+
+``config.json`` is written last and atomically, so an interrupted write never leaves a
+bundle that loads. Loading checks the checksum and the module shapes against the config.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.config import TrainCfg
+from training.fit import atomic_torch_save
+from training.models import (CPCEncoder, ContextAE, DynamicsEnsemble, ImageNormaliser, Policy,
+                             TransitionDensity, VAEEncoder)
+from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
+
+__all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
+           "runtime_from_modules"]
+
+BUNDLE_FORMAT = "elast-bundle/1"
+
+
+class BundleError(RuntimeError):
+    """A bundle that is missing, incomplete, corrupt or for another environment."""
+
+
+def build_modules(cfg: TrainCfg, *, action_dim: int, mean_image: np.ndarray,
+                  context_mean_image: np.ndarray | None, step_mean: np.ndarray,
+                  step_std: np.ndarray, pixel_std: float = 1.0,
+                  context_pixel_std: float = 1.0) -> dict[str, torch.nn.Module]:
+    """Every module of a bundle, freshly initialised from the config (seeded)."""
+    torch.manual_seed(cfg.seed)
+    has_ctx = context_mean_image is not None
+    ctx_dim = cfg.context_ae.context_dim if has_ctx else 0
+    in_ch = 6 if has_ctx else 3
+    d = cfg.encoder.latent_dim if cfg.encoder_kind == "cpc" else cfg.vae.latent_dim
+    m: dict[str, torch.nn.Module] = {"normaliser": ImageNormaliser(mean_image, pixel_std)}
+    if has_ctx:
+        m["context_normaliser"] = ImageNormaliser(context_mean_image, context_pixel_std)
+        m["context_ae"] = ContextAE(ctx_dim)
+    if cfg.encoder_kind == "cpc":
+        m["encoder"] = CPCEncoder(cfg.encoder, in_ch, action_dim, ctx_dim)
+    elif cfg.encoder_kind in ("vae", "vae_dyn"):
+        m["encoder"] = VAEEncoder(cfg.vae, in_ch, action_dim, ctx_dim)
+    else:
+        raise ValueError(f"unknown encoder_kind {cfg.encoder_kind!r}: use cpc, vae or vae_dyn")
+    m["ensemble"] = DynamicsEnsemble(cfg.ensemble, d, action_dim, ctx_dim, cfg.seed)
+    m["density"] = TransitionDensity(cfg.density, d, ctx_dim, step_mean, step_std)
+    m["policy"] = Policy(cfg.policy, d, action_dim, ctx_dim)
+    return m
+
+
+def runtime_from_modules(m: dict, cfg: TrainCfg, env_id: str, action_low, action_high,
+                         calibration: ModelCalibration | None) -> TrainedLatentModel:
+    for mod in m.values():
+        mod.eval()
+    return TrainedLatentModel(
+        env_id=env_id, encoder=m["encoder"], normaliser=m["normaliser"],
+        ensemble=NumpyEnsemble(m["ensemble"].net.numpy_layers()),
+        density=NumpyMLP(m["density"].net.numpy_layers()),
+        policy=NumpyMLP(m["policy"].net.numpy_layers()),
+        step_mean=m["density"].step_mean.numpy(), noise_std=m["density"].noise_std.numpy(),
+        action_low=action_low, action_high=action_high, calibration=calibration,
+        context_ae=m.get("context_ae"), context_normaliser=m.get("context_normaliser"),
+        encoder_kind=cfg.encoder_kind)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, env_id: str,
+                 action_low, action_high, fingerprint: dict | None,
+                 stage_seconds: dict | None = None, final_metrics: dict | None = None) -> None:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    if cfg_path.exists():
+        cfg_path.unlink()  # the bundle reads as incomplete until rewritten below
+    weights = out / "weights.pt"
+    atomic_torch_save({k: v.state_dict() for k, v in m.items()}, weights)
+    _write_json(out / "calibration.json", calib.to_dict())
+    _write_json(out / "fingerprint.json", fingerprint or {})
+    _write_json(cfg_path, {
+        "format": BUNDLE_FORMAT, "env_id": env_id, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "train_cfg": cfg.to_dict(), "action_low": np.asarray(action_low).tolist(),
+        "action_high": np.asarray(action_high).tolist(),
+        "latent_dim": int(calib.z_low.shape[0]),
+        "has_context": "context_ae" in m, "modules": sorted(m),
+        "weights_sha256": _sha256(weights),
+        "stage_seconds": stage_seconds or {}, "final_metrics": final_metrics or {},
+    })
+
+
+def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentModel:
+    """Load a bundle as a TrainedLatentModel; ``env_id`` (short or full) must match."""
+    path = Path(path)
+    cfg_path = path / "config.json"
+    if not path.is_dir():
+        raise BundleError(f"no model bundle at {path}: train one with `elast train ENV "
+                          f"--data DIR --out {path}`")
+    if not cfg_path.exists():
+        hint = " (training was interrupted: rerun the same `elast train` to resume)" \
+            if (path / ".work").exists() else ""
+        raise BundleError(f"{path} is not a complete model bundle: config.json is missing{hint}")
+    conf = json.loads(cfg_path.read_text())
+    if conf.get("format") != BUNDLE_FORMAT:
+        raise BundleError(f"{path}: bundle format {conf.get('format')!r}, this version reads "
+                          f"{BUNDLE_FORMAT!r}; retrain the model")
+    if env_id is not None and not _same_env(conf["env_id"], env_id):
+        raise BundleError(f"{path} is a model for {conf['env_id']}, not for {env_id}; pass "
+                          "--model with a bundle trained on this environment")
+    weights = path / "weights.pt"
+    if not weights.exists() or _sha256(weights) != conf["weights_sha256"]:
+        raise BundleError(f"{path}/weights.pt is missing or does not match config.json "
+                          "(checksum); the bundle is corrupt or was assembled from two runs")
+    cfg = TrainCfg.from_dict(conf["train_cfg"])
+    calib = ModelCalibration.from_dict(json.loads((path / "calibration.json").read_text()))
+    state = torch.load(weights, weights_only=True)
+    d = conf["latent_dim"]
+    img_shape = tuple(state["normaliser"]["mean"].shape)
+    mean_image = np.zeros((img_shape[2], img_shape[3], img_shape[1]), np.float32)
+    m = build_modules(cfg, action_dim=len(conf["action_low"]), mean_image=mean_image,
+                      context_mean_image=mean_image if conf["has_context"] else None,
+                      step_mean=np.zeros(d), step_std=np.ones(d))
+    if sorted(m) != sorted(state):
+        raise BundleError(f"{path}: weights.pt holds modules {sorted(state)} but the config "
+                          f"builds {sorted(m)}")
+    for name, mod in m.items():
+        try:
+            mod.load_state_dict(state[name])
+        except RuntimeError as e:
+            raise BundleError(f"{path}: the weights of {name!r} do not match config.json "
+                              f"({str(e).splitlines()[0]}); retrain or use the matching config") from e
+    return runtime_from_modules(m, cfg, conf["env_id"], np.asarray(conf["action_low"], np.float32),
+                                np.asarray(conf["action_high"], np.float32), calib)
+
+
+def _same_env(a: str, b: str) -> bool:
+    def short(x: str) -> str:
+        return x.split("/")[-1].rsplit("-v", 1)[0].lower()
+    return short(a) == short(b)
+
+
+def copy_bundle(src: Path, dst: Path) -> None:
+    """Copy a bundle (without any work directory)."""
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(".work"))

@@ -1,0 +1,179 @@
+"""One frozen config per component, and the two training profiles.
+
+Profiles: ``paper`` follows appendix A.1.3 (encoder 5e4 iterations, dynamics and policy
+5e5, density 1.5e5, batch 64); ``quick`` is the budget that trains every BlockS model in
+about ten minutes on a 2-core CPU while meeting the quality targets (docs/MODELS.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+__all__ = [
+    "EncoderCfg", "EnsembleCfg", "DensityCfg", "PolicyCfg", "VAECfg", "ContextAECfg",
+    "TrainCfg", "profile",
+]
+
+
+@dataclass(frozen=True)
+class EncoderCfg:
+    """CPC encoder phi with the loss of appendix Eq. 5."""
+
+    latent_dim: int = 16
+    #: prediction horizon of the InfoNCE term. Larger k makes the latent more
+    #: position-like but costs (k+1) image encodings per sample (about 2x at k=3).
+    k: int = 1
+    #: weight K_h of the one-step consistency term. Too small: the forward model drifts from
+    #: the encoder and the latent is not dynamics-consistent; too big: latents shrink together.
+    k_h: float = 1.0
+    #: K_h ramps from 0 to k_h over this many iterations; without the ramp the latent
+    #: collapsed in the prototype (MEASURED.md).
+    k_h_ramp: int = 200
+    batch_size: int = 64
+    #: contexts per batch for parameterised environments (appendix: 8 x 64 transitions).
+    contexts_per_batch: int = 8
+    iterations: int = 1500
+    lr: float = 3e-4
+    #: hidden layers of the forward model h_f used inside the loss.
+    hidden: tuple[int, ...] = (64, 64, 64)
+
+
+@dataclass(frozen=True)
+class EnsembleCfg:
+    """Dynamics ensemble H_f on frozen encoder latents; predicts z' - z."""
+
+    n_members: int = 3
+    #: three hidden layers of 64 (four with context, appendix A.1.1).
+    hidden: tuple[int, ...] = (64, 64, 64)
+    batch_size: int = 64
+    iterations: int = 20000
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class DensityCfg:
+    """NCE transition density psi(z, z') on [z, z' - z] against Gaussian noise.
+
+    The noise is centred on z plus the data's mean latent step, with ``noise_scale`` times
+    the per-dimension std of the data's latent steps. Too narrow (about 1): noise and data
+    overlap and psi cannot rank far pairs; too wide: the classifier learns only "near vs
+    far" and misses walls. Scores are logit + log p_n (the density estimate proper).
+    """
+
+    hidden: tuple[int, ...] = (64, 64, 64)
+    batch_size: int = 64
+    #: noise samples per true transition (appendix: 64 per 64).
+    noise_ratio: int = 1
+    noise_scale: float = 2.5
+    iterations: int = 20000
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class PolicyCfg:
+    """One-step inverse model pi(a | z, z'), regressed on the data."""
+
+    hidden: tuple[int, ...] = (64, 64, 64)
+    batch_size: int = 64
+    iterations: int = 20000
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class VAECfg:
+    """beta-VAE ablation encoders (appendix D.1), same architecture and latent size."""
+
+    latent_dim: int = 16
+    beta: float = 1.0
+    #: weight of the jointly trained forward model ("beta-VAE with dynamics"); 0 = plain.
+    dynamics_weight: float = 0.0
+    batch_size: int = 64
+    iterations: int = 1500
+    lr: float = 3e-4
+
+
+@dataclass(frozen=True)
+class ContextAECfg:
+    """Convolutional autoencoder of the context image to a 16-d vector (appendix D.7)."""
+
+    context_dim: int = 16
+    batch_size: int = 32
+    iterations: int = 1000
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class TrainCfg:
+    """Everything one `elast train` run uses; stored in the bundle's config.json."""
+
+    profile: str = "quick"
+    seed: int = 0
+    #: "cpc" (ELAST), "vae" or "vae_dyn" (appendix D.1 ablations).
+    encoder_kind: str = "cpc"
+    #: use the context autoencoder's vector as the dynamics/density/policy context
+    #: (parameterised environments); the encoder always sees the context image.
+    use_context_ae: bool = False
+    encoder: EncoderCfg = field(default_factory=EncoderCfg)
+    ensemble: EnsembleCfg = field(default_factory=EnsembleCfg)
+    density: DensityCfg = field(default_factory=DensityCfg)
+    policy: PolicyCfg = field(default_factory=PolicyCfg)
+    vae: VAECfg = field(default_factory=VAECfg)
+    context_ae: ContextAECfg = field(default_factory=ContextAECfg)
+    #: latent bounds: the data's range widened by this fraction on each side.
+    bounds_margin: float = 0.1
+    #: tau_t and tau_e values calibrated (appendix Table 3's sets).
+    tau_t_values: tuple[int, ...] = (1, 2, 3, 5)
+    tau_e_values: tuple[int, ...] = (95, 98, 99)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainCfg":
+        sub = {"encoder": EncoderCfg, "ensemble": EnsembleCfg, "density": DensityCfg,
+               "policy": PolicyCfg, "vae": VAECfg, "context_ae": ContextAECfg}
+        kw = {}
+        for k, v in d.items():
+            if k in sub:
+                v = {kk: tuple(vv) if isinstance(vv, list) else vv for kk, vv in v.items()}
+                kw[k] = sub[k](**v)
+            elif isinstance(v, list):
+                kw[k] = tuple(v)
+            else:
+                kw[k] = v
+        return cls(**kw)
+
+
+def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
+            use_context: bool = False) -> TrainCfg:
+    """The ``quick`` or ``paper`` profile. Context environments get four hidden layers."""
+    hidden = (64, 64, 64, 64) if use_context else (64, 64, 64)
+    if name == "quick":
+        cfg = TrainCfg(profile="quick")
+    elif name == "paper":
+        cfg = TrainCfg(
+            profile="paper",
+            encoder=EncoderCfg(iterations=50_000),
+            ensemble=EnsembleCfg(iterations=500_000),
+            density=DensityCfg(iterations=150_000, noise_ratio=1),
+            policy=PolicyCfg(iterations=500_000),
+            vae=VAECfg(iterations=50_000),
+            context_ae=ContextAECfg(iterations=20_000),
+        )
+    elif name == "tiny":  # tests only
+        cfg = TrainCfg(
+            profile="tiny",
+            encoder=EncoderCfg(iterations=30, batch_size=16, k_h_ramp=10, contexts_per_batch=2),
+            ensemble=EnsembleCfg(iterations=200), density=DensityCfg(iterations=200),
+            policy=PolicyCfg(iterations=200), vae=VAECfg(iterations=20, batch_size=16),
+            context_ae=ContextAECfg(iterations=20, batch_size=4),
+        )
+    else:
+        raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
+    return dataclasses.replace(
+        cfg, seed=seed, encoder_kind=encoder_kind, use_context_ae=use_context,
+        ensemble=dataclasses.replace(cfg.ensemble, hidden=hidden),
+        density=dataclasses.replace(cfg.density, hidden=hidden),
+        policy=dataclasses.replace(cfg.policy, hidden=hidden),
+    )

@@ -1,0 +1,100 @@
+"""One generic fit loop: progress bar, per-step CSV metrics, atomic checkpoints, resume."""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+from tqdm.auto import tqdm
+
+__all__ = ["FitResult", "fit", "atomic_torch_save"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    stage: str
+    iterations: int
+    resumed_from: int
+    seconds: float
+    final_metrics: dict
+
+
+def atomic_torch_save(obj, path: Path) -> None:
+    """Write to a temporary name, then rename: an interrupted save never leaves a file
+    that reads as complete."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], iterations: int,
+        lr: float, work_dir: Path, *, checkpoint_every: int = 500, progress: bool = True,
+        log_every: int = 10) -> FitResult:
+    """Train ``module`` with Adam for ``iterations`` steps of ``step(it) -> (loss, metrics)``.
+
+    Checkpoints (module, optimiser, iteration, RNG states) go to ``work_dir/<stage>.ckpt``;
+    a second call with the same arguments resumes from there. Metrics go to
+    ``work_dir/<stage>.csv``. A non-finite loss stops training with a clear error.
+    """
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    ckpt, csv_path = work_dir / f"{stage}.ckpt", work_dir / f"{stage}.csv"
+    opt = torch.optim.Adam(module.parameters(), lr=lr)
+    start = 0
+    if ckpt.exists():
+        state = torch.load(ckpt, weights_only=False)
+        module.load_state_dict(state["module"])
+        opt.load_state_dict(state["opt"])
+        torch.set_rng_state(state["torch_rng"])
+        start = int(state["it"])
+        log.info("%s: resuming at iteration %d of %d", stage, start, iterations)
+    elif csv_path.exists():
+        csv_path.unlink()  # a log without a checkpoint belongs to an abandoned run
+
+    def save(it: int) -> None:
+        atomic_torch_save({"module": module.state_dict(), "opt": opt.state_dict(),
+                           "torch_rng": torch.get_rng_state(), "it": it}, ckpt)
+
+    t0, metrics = time.perf_counter(), {}
+    module.train()
+    fh = open(csv_path, "a", newline="")
+    writer = None
+    try:
+        bar = tqdm(range(start, iterations), desc=stage, disable=not progress,
+                   initial=start, total=iterations, mininterval=1.0)
+        for it in bar:
+            loss, metrics = step(it)
+            if not math.isfinite(loss.item()):
+                raise FloatingPointError(
+                    f"{stage}: loss became {loss.item()} at iteration {it}; lower the "
+                    f"learning rate ({lr}) or check the data for NaNs")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if it % log_every == 0 or it == iterations - 1:
+                row = {"it": it, "loss": round(loss.item(), 6),
+                       **{k: round(v, 6) for k, v in metrics.items()}}
+                if writer is None:
+                    writer = csv.DictWriter(fh, fieldnames=list(row))
+                    if fh.tell() == 0:
+                        writer.writeheader()
+                writer.writerow(row)
+                bar.set_postfix({k: f"{v:.3g}" for k, v in list(row.items())[1:4]})
+            if (it + 1) % checkpoint_every == 0:
+                fh.flush()
+                save(it + 1)
+        save(iterations)
+    finally:
+        fh.close()
+    module.eval()
+    return FitResult(stage, iterations, start, time.perf_counter() - t0, metrics)

@@ -1,0 +1,202 @@
+"""The learned models, each with its loss beside it (one verb per method).
+
+Images enter as float tensors (B, C, 64, 64) already scaled to [0, 1] and centred by the
+dataset mean image (see ``ImageNormaliser``); centring is what keeps the CPC latent from
+collapsing on raw images (MEASURED.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from training.config import DensityCfg, EncoderCfg, EnsembleCfg, PolicyCfg, VAECfg
+from training.nets import MLP, ConvDecoder, ConvEncoder, EnsembleMLP
+
+__all__ = [
+    "ImageNormaliser", "CPCEncoder", "VAEEncoder", "ContextAE", "DynamicsEnsemble",
+    "TransitionDensity", "Policy",
+]
+
+
+class ImageNormaliser(nn.Module):
+    """uint8 images (B, H, W, C) -> float (B, C, H, W) in channels-last memory: minus the
+    dataset mean image, divided by the data's overall pixel std (so the small moving part
+    of the scene is not a tiny signal). Both are buffers, saved with the weights."""
+
+    def __init__(self, mean_image: np.ndarray, pixel_std: float = 1.0):
+        super().__init__()
+        m = torch.as_tensor(np.asarray(mean_image, dtype=np.float32) / 255.0)
+        self.register_buffer("mean", m.permute(2, 0, 1).unsqueeze(0).contiguous())
+        self.register_buffer("scale", torch.tensor(1.0 / max(float(pixel_std), 1e-3)))
+
+    def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
+        x = images_u8.permute(0, 3, 1, 2).float().div_(255.0)  # a channels-last view
+        return (x - self.mean) * self.scale
+
+
+class CPCEncoder(nn.Module):
+    """phi: image -> z, trained with the k-step InfoNCE of appendix Eq. 5 plus K_h times
+    the one-step consistency of the forward model h_f that the loss rolls out."""
+
+    def __init__(self, cfg: EncoderCfg, in_channels: int, action_dim: int, ctx_dim: int = 0):
+        super().__init__()
+        self.cfg = cfg
+        self.net = ConvEncoder(in_channels, cfg.latent_dim)
+        self.h_f = MLP(cfg.latent_dim + action_dim + ctx_dim, cfg.latent_dim, cfg.hidden)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def step(self, z: torch.Tensor, a: torch.Tensor, c: torch.Tensor | None = None):
+        inp = [z, a] if c is None else [z, a, c]
+        return z + self.h_f(torch.cat(inp, -1))
+
+    def loss(self, x: torch.Tensor, actions: torch.Tensor, k_h: float,
+             groups: torch.Tensor | None = None, c: torch.Tensor | None = None):
+        """x: (B*(k+1), C, H, W) frames of B windows, window-major; actions: (B, k, A);
+        groups: (B,) context ids, so negatives come from the same context (the expectation
+        over contexts of Eq. 5); c: (B, C) context vectors for h_f."""
+        b, k1 = actions.shape[0], actions.shape[1] + 1
+        z = self.net(x).view(b, k1, -1)
+        z_pred, consistency = z[:, 0], x.new_zeros(())
+        for i in range(k1 - 1):
+            z_pred = self.step(z_pred, actions[:, i], c)
+            consistency = consistency + (z[:, i + 1] - z_pred).pow(2).sum(-1).mean()
+        logits = -torch.cdist(z_pred, z[:, -1]).pow(2)  # log f(s_j, s_t), (B, B)
+        if groups is not None:
+            logits = logits.masked_fill(groups[:, None] != groups[None, :], -math.inf)
+        target = torch.arange(b, device=x.device)
+        nce = F.cross_entropy(logits, target)
+        top1 = (logits.argmax(1) == target).float().mean()
+        loss = nce + k_h * consistency
+        return loss, {"infonce": nce.item(), "consistency": consistency.item(),
+                      "top1": top1.item(), "z_std": z.detach().std(0).mean().item()}
+
+
+class VAEEncoder(nn.Module):
+    """beta-VAE ablation (appendix D.1): same encoder trunk, latent = posterior mean; with
+    ``dynamics_weight > 0`` a forward model on the means is trained jointly."""
+
+    def __init__(self, cfg: VAECfg, in_channels: int, action_dim: int, ctx_dim: int = 0):
+        super().__init__()
+        self.cfg = cfg
+        self.net = ConvEncoder(in_channels, 2 * cfg.latent_dim)
+        self.decoder = ConvDecoder(cfg.latent_dim, in_channels)
+        self.h_f = MLP(cfg.latent_dim + action_dim + ctx_dim, cfg.latent_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)[:, : self.cfg.latent_dim]
+
+    def loss(self, x: torch.Tensor, actions: torch.Tensor, k_h: float = 1.0,
+             groups: torch.Tensor | None = None, c: torch.Tensor | None = None):
+        b, k1 = actions.shape[0], actions.shape[1] + 1
+        flat = x
+        mu, logvar = self.net(flat).chunk(2, -1)
+        logvar = logvar.clamp(-10, 10)
+        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        recon = (self.decoder(z) - flat).pow(2).sum((1, 2, 3)).mean()
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(-1).mean()
+        loss = recon + self.cfg.beta * kl
+        dyn = x.new_zeros(())
+        if self.cfg.dynamics_weight > 0:
+            m = mu.view(b, k1, -1)
+            inp = [m[:, 0], actions[:, 0]] if c is None else [m[:, 0], actions[:, 0], c]
+            dyn = (m[:, 1] - m[:, 0] - self.h_f(torch.cat(inp, -1))).pow(2).sum(-1).mean()
+            loss = loss + self.cfg.dynamics_weight * k_h * dyn
+        return loss, {"recon": recon.item(), "kl": kl.item(), "dyn": dyn.item(),
+                      "z_std": mu.detach().std(0).mean().item()}
+
+
+class ContextAE(nn.Module):
+    """Context image -> 16-d vector c (appendix D.7), trained by reconstruction."""
+
+    def __init__(self, context_dim: int = 16, in_channels: int = 3):
+        super().__init__()
+        self.enc = ConvEncoder(in_channels, context_dim)
+        self.dec = ConvDecoder(context_dim, in_channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.enc(x)
+
+    def loss(self, x: torch.Tensor):
+        recon = (self.dec(self.enc(x)) - x).pow(2).sum((1, 2, 3)).mean()
+        return recon, {"recon": recon.item()}
+
+
+class DynamicsEnsemble(nn.Module):
+    """H_f: M forward models h_f(z, a[, c]) -> z', predicting the step z' - z."""
+
+    def __init__(self, cfg: EnsembleCfg, latent_dim: int, action_dim: int, ctx_dim: int,
+                 seed: int):
+        super().__init__()
+        self.cfg = cfg
+        seeds = tuple(seed * 101 + m for m in range(cfg.n_members))
+        self.net = EnsembleMLP(cfg.n_members, latent_dim + action_dim + ctx_dim, latent_dim,
+                               cfg.hidden, seeds)
+
+    def forward(self, inp: torch.Tensor) -> torch.Tensor:
+        """inp: (M, B, D+A[+C]) or (B, ...) -> z': (M, B, D)."""
+        z = inp[..., : self.net.weights[-1].shape[-1]]
+        return z + self.net(inp)
+
+    def loss(self, inp: torch.Tensor, z_next: torch.Tensor):
+        """inp: (M, B, in) and z_next: (M, B, D): each member its own minibatch."""
+        err = (self(inp) - z_next).pow(2).sum(-1).mean()
+        return err, {"mse": err.item()}
+
+
+class TransitionDensity(nn.Module):
+    """psi: NCE classifier of true transitions against Gaussian noise on [z, z' - z (, c)].
+
+    The noise p_n(z'|z) = N(z + mu, diag((s * sigma)^2)) with mu, sigma the mean and std of
+    the data's latent steps and s = ``noise_scale``. ``log_density`` = logit + log p_n.
+    """
+
+    def __init__(self, cfg: DensityCfg, latent_dim: int, ctx_dim: int,
+                 step_mean: np.ndarray, step_std: np.ndarray):
+        super().__init__()
+        self.cfg = cfg
+        self.net = MLP(2 * latent_dim + ctx_dim, 1, cfg.hidden)
+        self.register_buffer("step_mean", torch.as_tensor(step_mean, dtype=torch.float32))
+        self.register_buffer("noise_std", torch.as_tensor(
+            np.asarray(step_std, dtype=np.float32) * cfg.noise_scale))
+
+    def logit(self, z, z_next, c=None):
+        inp = [z, z_next - z] if c is None else [z, z_next - z, c]
+        return self.net(torch.cat(inp, -1)).squeeze(-1)
+
+    def sample_noise(self, z: torch.Tensor) -> torch.Tensor:
+        return z + self.step_mean + torch.randn_like(z) * self.noise_std
+
+    def loss(self, z, z_next, c=None):
+        r = self.cfg.noise_ratio
+        zr = z.repeat(r, 1)
+        cr = None if c is None else c.repeat(r, 1)
+        pos = self.logit(z, z_next, c)
+        neg = self.logit(zr, self.sample_noise(zr), cr)
+        # NCE with r noise samples per datum: the logit estimates log p - log (r p_n).
+        loss = F.softplus(-pos).mean() + r * F.softplus(neg).mean()
+        acc = 0.5 * ((pos > 0).float().mean() + (neg < 0).float().mean())
+        return loss, {"nce": loss.item(), "acc": acc.item()}
+
+
+class Policy(nn.Module):
+    """pi(a | z, z'[, c]): one-step inverse model regressed on the data's actions."""
+
+    def __init__(self, cfg: PolicyCfg, latent_dim: int, action_dim: int, ctx_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.net = MLP(2 * latent_dim + ctx_dim, action_dim, cfg.hidden)
+
+    def forward(self, z, z_next, c=None):
+        inp = [z, z_next - z] if c is None else [z, z_next - z, c]
+        return self.net(torch.cat(inp, -1))
+
+    def loss(self, z, z_next, a, c=None):
+        err = (self(z, z_next, c) - a).pow(2).sum(-1).mean()
+        return err, {"mse": err.item()}

@@ -1,0 +1,270 @@
+"""Train every model an environment needs, calibrate, and write the bundle.
+
+Stages (each resumable from ``OUT/.work``): context autoencoder (parameterised envs),
+encoder (CPC, or a beta-VAE ablation), latents of the whole dataset, dynamics ensemble,
+NCE density, policy, calibration. ``config.json`` is written last: a bundle without it is
+incomplete and refuses to load.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training.bundle import build_modules, runtime_from_modules, write_bundle
+from training.config import TrainCfg
+from training.data import TrainingData
+from training.fit import fit
+from training.runtime import ModelCalibration, TrainedLatentModel
+
+__all__ = ["TrainResult", "train", "encode_dataset", "calibrate"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    out_dir: Path
+    seconds: float
+    stage_seconds: dict[str, float]
+    final_metrics: dict[str, dict]
+    calibration: ModelCalibration
+
+
+def _seed_all(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+
+
+def _images(norm, imgs: np.ndarray) -> torch.Tensor:
+    return norm(torch.from_numpy(np.ascontiguousarray(imgs)))
+
+
+def encode_dataset(encoder, norm, data: TrainingData, ctx_norm=None,
+                   batch_size: int = 512) -> np.ndarray:
+    """Latents of every frame: (N, T+1, D) float32."""
+    n, t1 = data.obs.shape[:2]
+    flat = data.obs.reshape(n * t1, *data.obs.shape[2:])
+    ctx_of_frame = None
+    if data.has_context:
+        ctx_of_frame = np.repeat(data.context_index, t1)
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(flat), batch_size):
+            x = _images(norm, flat[i:i + batch_size])
+            if ctx_of_frame is not None:
+                x = torch.cat([x, _images(ctx_norm, data.context_images[
+                    ctx_of_frame[i:i + batch_size]])], 1)
+            out.append(encoder(x).numpy())
+    return np.concatenate(out).reshape(n, t1, -1).astype(np.float32)
+
+
+def calibrate(model: TrainedLatentModel, z: np.ndarray, a: np.ndarray, z_next: np.ndarray,
+              cfg: TrainCfg, z_all: np.ndarray, batch: int = 4096) -> ModelCalibration:
+    """METHOD.md section 3 on the data transitions (z -> z_next under a)."""
+    logd, var = [], []
+    for i in range(0, len(z), batch):
+        logd.append(model.log_density(z[i:i + batch], z_next[i:i + batch]))
+        var.append(model.predictive_variance(z[i:i + batch], a[i:i + batch]))
+    logd, var = np.concatenate(logd), np.concatenate(var)
+    lo, hi = z_all.min(0), z_all.max(0)
+    margin = cfg.bounds_margin * (hi - lo)
+    return ModelCalibration(
+        d_avg=float(np.linalg.norm(z_next - z, axis=1).mean()),
+        z_low=(lo - margin).astype(np.float32), z_high=(hi + margin).astype(np.float32),
+        log_density_thresholds={int(t): float(np.percentile(logd, t)) for t in cfg.tau_t_values},
+        variance_thresholds={int(t): float(np.percentile(var, t)) for t in cfg.tau_e_values},
+    )
+
+
+def _check_work_dir(work: Path, cfg: TrainCfg, data: TrainingData, overwrite: bool) -> None:
+    stamp = work / "train_cfg.json"
+    want = {"cfg": cfg.to_dict(), "env_id": data.env_id, "fingerprint": data.fingerprint}
+    if stamp.exists() and not overwrite:
+        have = json.loads(stamp.read_text())
+        if have != json.loads(json.dumps(want)):
+            raise RuntimeError(
+                f"{work} holds an interrupted training run with another config or dataset; "
+                "rerun with the same arguments to resume it, or pass --overwrite to start over")
+    elif stamp.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    tmp = stamp.with_suffix(".tmp")
+    tmp.write_text(json.dumps(want, indent=1))
+    os.replace(tmp, stamp)
+
+
+def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: bool = True,
+          overwrite: bool = False, threads: int | None = None) -> TrainResult:
+    """Train, calibrate and save a bundle to ``out_dir``; resumes an interrupted run."""
+    out = Path(out_dir)
+    if (out / "config.json").exists() and not overwrite:
+        raise FileExistsError(f"{out} already holds a trained bundle; pass --overwrite to "
+                              "replace it")
+    if threads:
+        torch.set_num_threads(threads)
+    work = out / ".work"
+    _check_work_dir(work, cfg, data, overwrite)
+    _seed_all(cfg.seed)
+    t_start = time.perf_counter()
+    times: dict[str, float] = {}
+    finals: dict[str, dict] = {}
+    mean_img = data.mean_image()
+    ctx_mean = data.mean_context_image()
+    ctx_std = 1.0
+    if ctx_mean is not None:
+        ctx_std = float((data.context_images / 255.0 - ctx_mean / 255.0).std())
+    m = build_modules(cfg, action_dim=data.action_dim, mean_image=mean_img,
+                      context_mean_image=ctx_mean, step_mean=np.zeros(cfg.encoder.latent_dim),
+                      step_std=np.ones(cfg.encoder.latent_dim),
+                      pixel_std=data.pixel_std(mean_img), context_pixel_std=ctx_std)
+    norm, ctx_norm = m["normaliser"], m.get("context_normaliser")
+
+    def run(stage, module, step, iters, lr):
+        r = fit(stage, module, step, iters, lr, work, progress=progress)
+        times[stage], finals[stage] = r.seconds, r.final_metrics
+        return r
+
+    # --- context autoencoder -------------------------------------------------------
+    ctx_vec_of_ep = None
+    if data.has_context:
+        ae, acfg = m["context_ae"], cfg.context_ae
+
+        def ae_step(it):
+            idx = torch.randint(0, len(data.context_images), (acfg.batch_size,)).numpy()
+            return ae.loss(_images(ctx_norm, data.context_images[idx]))
+        run("context_ae", ae, ae_step, acfg.iterations, acfg.lr)
+        with torch.no_grad():
+            ctx_vecs = torch.cat([ae(_images(ctx_norm, data.context_images[i:i + 256]))
+                                  for i in range(0, len(data.context_images), 256)])
+        ctx_vec_of_ep = ctx_vecs[torch.as_tensor(data.context_index)]
+
+    # --- encoder ---------------------------------------------------------------------
+    enc = m["encoder"].to(memory_format=torch.channels_last)
+    ecfg = cfg.encoder if cfg.encoder_kind == "cpc" else cfg.vae
+    k = cfg.encoder.k if cfg.encoder_kind == "cpc" else 1
+    cpb = cfg.encoder.contexts_per_batch if data.has_context else 1
+    bs = ecfg.batch_size if cpb == 1 else max(1, ecfg.batch_size // cpb)
+
+    def enc_step(it):
+        ep, t, groups = data.sample_windows(bs, k, cpb)
+        imgs, acts = data.windows(ep, t, k)
+        x = _images(norm, imgs.reshape(-1, *imgs.shape[2:]))
+        c = None
+        if data.has_context:
+            ctx = np.repeat(data.context_of(ep), k + 1, axis=0)
+            x = torch.cat([x, _images(ctx_norm, ctx)], 1)
+            c = ctx_vec_of_ep[torch.as_tensor(ep)]
+        ramp = cfg.encoder.k_h_ramp
+        k_h = cfg.encoder.k_h * min(1.0, it / ramp) if ramp > 0 else cfg.encoder.k_h
+        g = None if groups is None else torch.as_tensor(groups)
+        return enc.loss(x, torch.from_numpy(acts), k_h, g, c)
+    run("encoder", enc, enc_step, ecfg.iterations, ecfg.lr)
+    enc.eval()
+
+    # --- latents ---------------------------------------------------------------------
+    lat_path = work / "latents.npy"
+    if lat_path.exists():
+        z_all = np.load(lat_path)
+    else:
+        t0 = time.perf_counter()
+        z_all = encode_dataset(enc, norm, data, ctx_norm)
+        np.save(work / "latents.tmp.npy", z_all)
+        os.replace(work / "latents.tmp.npy", lat_path)
+        times["encode_dataset"] = time.perf_counter() - t0
+    if float(z_all.std(axis=(0, 1)).mean()) < 1e-3:
+        raise FloatingPointError(
+            "the encoder collapsed: all latents are (nearly) equal. Check the data varies, "
+            "or raise encoder k_h_ramp / lower the learning rate, then retrain with --overwrite")
+    n, t1, d = z_all.shape
+    z = torch.from_numpy(z_all[:, :-1].reshape(-1, d))
+    zn = torch.from_numpy(z_all[:, 1:].reshape(-1, d))
+    a = torch.from_numpy(data.actions.reshape(-1, data.action_dim))
+    c_tr = None
+    if ctx_vec_of_ep is not None:
+        c_tr = ctx_vec_of_ep.repeat_interleave(t1 - 1, 0)
+    steps = (zn - z).numpy()
+
+    # --- dynamics ensemble ----------------------------------------------------------
+    ens, ncfg = m["ensemble"], cfg.ensemble
+    inp_all = torch.cat([z, a] if c_tr is None else [z, a, c_tr], 1)
+
+    def ens_step(it):
+        idx = torch.randint(0, len(z), (ncfg.n_members, ncfg.batch_size))
+        return ens.loss(inp_all[idx], zn[idx])
+    run("ensemble", ens, ens_step, ncfg.iterations, ncfg.lr)
+
+    # --- density ----------------------------------------------------------------------
+    den, dcfg = m["density"], cfg.density
+    den.step_mean.copy_(torch.from_numpy(steps.mean(0)))
+    den.noise_std.copy_(torch.from_numpy(steps.std(0) * dcfg.noise_scale + 1e-6))
+
+    def den_step(it):
+        idx = torch.randint(0, len(z), (dcfg.batch_size,))
+        return den.loss(z[idx], zn[idx], None if c_tr is None else c_tr[idx])
+    run("density", den, den_step, dcfg.iterations, dcfg.lr)
+
+    # --- policy -----------------------------------------------------------------------
+    pol, pcfg = m["policy"], cfg.policy
+
+    def pol_step(it):
+        idx = torch.randint(0, len(z), (pcfg.batch_size,))
+        return pol.loss(z[idx], zn[idx], a[idx], None if c_tr is None else c_tr[idx])
+    run("policy", pol, pol_step, pcfg.iterations, pcfg.lr)
+
+    # --- calibration and bundle --------------------------------------------------------
+    action_low = np.full(data.action_dim, -1.0, np.float32)
+    action_high = np.full(data.action_dim, 1.0, np.float32)
+    if data.fingerprint and "action_low" in data.fingerprint:
+        action_low = np.asarray(data.fingerprint["action_low"], np.float32)
+        action_high = np.asarray(data.fingerprint["action_high"], np.float32)
+    model = runtime_from_modules(m, cfg, data.env_id, action_low, action_high, None)
+    if data.has_context:
+        # calibrate each transition under its own context vector
+        cal_parts = []
+        for ci in np.unique(data.context_index):
+            eps = np.flatnonzero(data.context_index == ci)
+            mc = model._replace(context_vector=ctx_vecs[ci].numpy())
+            zz = z_all[eps]
+            cal_parts.append((mc, zz[:, :-1].reshape(-1, d),
+                              data.actions[eps].reshape(-1, data.action_dim),
+                              zz[:, 1:].reshape(-1, d)))
+        calib = _calibrate_contexts(cal_parts, cfg, z_all.reshape(-1, d))
+    else:
+        calib = calibrate(model, z.numpy(), a.numpy(), zn.numpy(), cfg, z_all.reshape(-1, d))
+    model.calibration = calib
+    times["total"] = time.perf_counter() - t_start
+    write_bundle(out, m, cfg, calib, env_id=data.env_id, action_low=action_low,
+                 action_high=action_high, fingerprint=data.fingerprint,
+                 stage_seconds=times, final_metrics=finals)
+    for f in work.glob("*.csv"):
+        (out / "metrics").mkdir(exist_ok=True)
+        shutil.copy(f, out / "metrics" / f.name)
+    shutil.rmtree(work)
+    log.info("bundle written to %s (%.0f s)", out, times["total"])
+    return TrainResult(out, times["total"], times, finals, calib)
+
+
+def _calibrate_contexts(parts, cfg: TrainCfg, z_all: np.ndarray) -> ModelCalibration:
+    per = [calibrate(mc, zz, aa, zn, cfg, z_all) for mc, zz, aa, zn in parts]
+    # pool the transitions: recompute percentiles over all contexts' scores
+    logd = np.concatenate([mc.log_density(zz, zn) for mc, zz, aa, zn in parts])
+    var = np.concatenate([mc.predictive_variance(zz, aa) for mc, zz, aa, zn in parts])
+    return dataclasses.replace(
+        per[0],
+        d_avg=float(np.mean([p.d_avg for p in per])),
+        log_density_thresholds={int(t): float(np.percentile(logd, t)) for t in cfg.tau_t_values},
+        variance_thresholds={int(t): float(np.percentile(var, t)) for t in cfg.tau_e_values},
+    )
+
+
+

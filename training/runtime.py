@@ -1,0 +1,251 @@
+"""TrainedLatentModel: a trained bundle behind the planner's LatentModel protocol.
+
+The planner's hot calls (``predict``, ``log_density``, ``propose_action``) run in numpy on
+weights exported from torch: for batches of tens to hundreds a numpy MLP beats torch's
+per-op overhead on the CPU (MEASURED.md). Only ``encode`` runs the torch CNN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+__all__ = ["ModelCalibration", "TrainedLatentModel", "NumpyMLP", "NumpyEnsemble"]
+
+
+@dataclass(frozen=True)
+class ModelCalibration:
+    """Same attributes as ``elast_ompl.Calibration`` (METHOD.md section 3)."""
+
+    d_avg: float
+    z_low: np.ndarray
+    z_high: np.ndarray
+    log_density_thresholds: dict[int, float] = field(default_factory=dict)
+    variance_thresholds: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def r_neigh(self) -> float:
+        return 1.5 * self.d_avg
+
+    @property
+    def r_discard(self) -> float:
+        return 0.5 * self.d_avg
+
+    def to_dict(self) -> dict:
+        return {"d_avg": self.d_avg, "z_low": self.z_low.tolist(),
+                "z_high": self.z_high.tolist(),
+                "log_density_thresholds": {str(k): v for k, v in
+                                           self.log_density_thresholds.items()},
+                "variance_thresholds": {str(k): v for k, v in self.variance_thresholds.items()},
+                "r_neigh": self.r_neigh, "r_discard": self.r_discard}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelCalibration":
+        return cls(float(d["d_avg"]), np.asarray(d["z_low"], np.float32),
+                   np.asarray(d["z_high"], np.float32),
+                   {int(k): float(v) for k, v in d["log_density_thresholds"].items()},
+                   {int(k): float(v) for k, v in d["variance_thresholds"].items()})
+
+
+def _leaky(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.2 * x, out=x)
+
+
+class NumpyMLP:
+    """Forward pass of an exported ``nets.MLP``: x (B, in) float32 -> (B, out)."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]):
+        self.layers = [(np.ascontiguousarray(w, np.float32), np.asarray(b, np.float32))
+                       for w, b in layers]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        last = len(self.layers) - 1
+        for i, (w, b) in enumerate(self.layers):
+            x = x @ w
+            x += b
+            if i < last:
+                _leaky(x)
+        return x
+
+
+class NumpyEnsemble:
+    """Forward pass of an exported ``nets.EnsembleMLP``: x (B, in) -> (M, B, out)."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]]):
+        self.layers = [(np.ascontiguousarray(w, np.float32), np.asarray(b, np.float32))
+                       for w, b in layers]
+        self.n_members = self.layers[0][0].shape[0]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        last = len(self.layers) - 1
+        for i, (w, b) in enumerate(self.layers):
+            x = np.matmul(x, w)  # (B, in) @ (M, in, out) broadcasts to (M, B, out)
+            x += b
+            if i < last:
+                _leaky(x)
+        return x
+
+
+def _check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[1] != dim:
+        raise ValueError(f"{name} must have shape (B, {dim}), got {x.shape}")
+    if x.dtype != np.float32:
+        x = x.astype(np.float32)
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return x
+
+
+def _check_out(name: str, y: np.ndarray) -> np.ndarray:
+    if not np.isfinite(y).all():
+        raise FloatingPointError(
+            f"the model's {name} produced NaN or inf from finite inputs; the bundle's "
+            "weights are probably corrupt: retrain or reload it")
+    return y
+
+
+class TrainedLatentModel:
+    """A trained ELAST model (encoder, dynamics ensemble, NCE density, policy).
+
+    Satisfies ``elast_ompl.LatentModel``. Build it with ``training.load_bundle(path)``.
+    For a parameterised environment call ``bind_context(context_image)`` before planning.
+    """
+
+    def __init__(self, *, env_id: str, encoder: torch.nn.Module, normaliser: torch.nn.Module,
+                 ensemble: NumpyEnsemble, density: NumpyMLP, policy: NumpyMLP,
+                 step_mean: np.ndarray, noise_std: np.ndarray,
+                 action_low: np.ndarray, action_high: np.ndarray,
+                 calibration: ModelCalibration | None, context_ae: torch.nn.Module | None = None,
+                 context_normaliser: torch.nn.Module | None = None,
+                 context_vector: np.ndarray | None = None, context_image: np.ndarray | None = None,
+                 encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None):
+        self.env_id = env_id
+        self.encoder_kind = encoder_kind
+        self._encoder, self._norm = encoder.eval(), normaliser.eval()
+        self._ensemble, self._density, self._policy = ensemble, density, policy
+        self._step_mean = np.asarray(step_mean, np.float32)
+        self._noise_std = np.asarray(noise_std, np.float32)
+        self._log_norm = float(-np.log(self._noise_std).sum()
+                               - 0.5 * len(self._noise_std) * np.log(2 * np.pi))
+        self._ctx_ae, self._ctx_norm = context_ae, context_normaliser
+        self._c, self._ctx_image = context_vector, context_image
+        self.has_context = context_ae is not None
+        self.latent_dim = int(self._step_mean.shape[0])
+        self.action_low = np.asarray(action_low, np.float32)
+        self.action_high = np.asarray(action_high, np.float32)
+        self.action_dim = int(self.action_low.shape[0])
+        self._members = member_subset
+        self.n_members = len(member_subset) if member_subset else ensemble.n_members
+        self.calibration = calibration
+
+    # --- context --------------------------------------------------------------------
+    def bind_context(self, context_image: np.ndarray | None) -> "TrainedLatentModel":
+        if not self.has_context:
+            if context_image is not None:
+                raise ValueError(f"the model for {self.env_id} takes no context image; "
+                                 "pass None")
+            return self
+        if context_image is None:
+            raise ValueError(f"the model for {self.env_id} needs a context image (the scene "
+                             "without the agent): call bind_context(env.unwrapped.context_image())")
+        img = _check_images(np.asarray(context_image)[None])
+        with torch.no_grad():
+            c = self._ctx_ae(self._ctx_norm(torch.from_numpy(img))).numpy()[0]
+        return self._replace(context_vector=c.astype(np.float32), context_image=img[0])
+
+    def single_member(self, member: int = 0) -> "TrainedLatentModel":
+        """The same model with one dynamics member (appendix D.3 ablation)."""
+        return self._replace(member_subset=(member,))
+
+    def _replace(self, **kw) -> "TrainedLatentModel":
+        args = dict(env_id=self.env_id, encoder=self._encoder, normaliser=self._norm,
+                    ensemble=self._ensemble, density=self._density, policy=self._policy,
+                    step_mean=self._step_mean, noise_std=self._noise_std,
+                    action_low=self.action_low, action_high=self.action_high,
+                    calibration=self.calibration, context_ae=self._ctx_ae,
+                    context_normaliser=self._ctx_norm, context_vector=self._c,
+                    context_image=self._ctx_image, encoder_kind=self.encoder_kind,
+                    member_subset=self._members)
+        args.update(kw)
+        return TrainedLatentModel(**args)
+
+    def _need_context(self):
+        if self.has_context and self._c is None:
+            raise RuntimeError(f"the model for {self.env_id} is parameterised: call "
+                               "bind_context(context_image) first")
+
+    def _with_c(self, *parts: np.ndarray) -> np.ndarray:
+        if self._c is None:
+            return np.concatenate(parts, axis=1)
+        c = np.broadcast_to(self._c, (parts[0].shape[0], self._c.shape[0]))
+        return np.concatenate((*parts, c), axis=1)
+
+    # --- the protocol ---------------------------------------------------------------
+    def encode(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
+        """images: (B, 64, 64, 3) uint8 -> (B, D) float32."""
+        self._need_context()
+        images = _check_images(images)
+        out = []
+        with torch.no_grad():
+            for i in range(0, len(images), batch_size):
+                x = self._norm(torch.from_numpy(images[i:i + batch_size]))
+                if self._ctx_image is not None:
+                    ctx = np.broadcast_to(self._ctx_image, images[i:i + batch_size].shape)
+                    x = torch.cat([x, self._ctx_norm(torch.from_numpy(
+                        np.ascontiguousarray(ctx)))], 1)
+                out.append(self._encoder(x).numpy())
+        z = np.concatenate(out).astype(np.float32) if out else np.zeros((0, self.latent_dim),
+                                                                          np.float32)
+        return _check_out("encoder", z)
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """z: (B, D), a: (B, A) -> (M, B, D) next latents of every member."""
+        self._need_context()
+        z = _check_batch("z", z, self.latent_dim)
+        a = _check_batch("a", a, self.action_dim)
+        if len(z) != len(a):
+            raise ValueError(f"z and a batch sizes differ: {len(z)} vs {len(a)}")
+        out = self._ensemble(self._with_c(z, a))
+        if self._members is not None:
+            out = out[list(self._members)]
+        out += z
+        return _check_out("dynamics ensemble", out)
+
+    def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        """(B,) log p(z'|z) up to a constant: NCE logit + log p_n(z'|z)."""
+        self._need_context()
+        z = _check_batch("z", z, self.latent_dim)
+        z_next = _check_batch("z_next", z_next, self.latent_dim)
+        d = z_next - z
+        logit = self._density(self._with_c(z, d))[:, 0]
+        u = (d - self._step_mean) / self._noise_std
+        log_q = self._log_norm - 0.5 * np.einsum("ij,ij->i", u, u)
+        return _check_out("density model", (logit + log_q).astype(np.float32))
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        """(B, A) policy action for z -> z_next, clipped to the action bounds."""
+        self._need_context()
+        z = _check_batch("z", z, self.latent_dim)
+        z_next = _check_batch("z_next", z_next, self.latent_dim)
+        a = self._policy(self._with_c(z, z_next - z))
+        return _check_out("policy", np.clip(a, self.action_low, self.action_high))
+
+    def predictive_variance(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """(B,) ensemble variance of the transition, mean over latent dimensions."""
+        return self.predict(z, a).var(0).mean(-1)
+
+
+def _check_images(images: np.ndarray) -> np.ndarray:
+    images = np.asarray(images)
+    if images.ndim == 3:
+        raise ValueError(f"images must be a batch (B, 64, 64, 3); got one image {images.shape}:"
+                         " pass images[None]")
+    if images.ndim != 4 or images.shape[1:] != (64, 64, 3):
+        raise ValueError(f"images must have shape (B, 64, 64, 3), got {images.shape}")
+    if images.dtype != np.uint8:
+        raise ValueError(f"images must be uint8 RGB (0-255), got dtype {images.dtype}; "
+                         "convert with (img * 255).astype(np.uint8) if they are floats in [0, 1]")
+    return np.ascontiguousarray(images)
