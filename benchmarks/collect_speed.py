@@ -3,13 +3,15 @@ costs measured in the same run (so the figures compare on a shared machine).
 
     .venv/bin/python benchmarks/collect_speed.py [--env BlockS] [--episodes N] [--keep DIR]
 
-Prints, for example (2 shared cores)::
+Prints, for example (2 cores shared with other jobs, load average 3.7)::
 
-    env step (16 substeps)      0.27 ms
-    render numpy raster         0.004 ms
-    render pybullet tiny        0.35 ms
-    reset (world rebuild)       1.9 ms
-    collect 1000 x 25 steps     9.1 s   (1.3 MB on disk)
+    env step (16 substeps)      0.298 ms
+    render numpy raster          0.0049 ms
+    render pybullet tiny          0.276 ms
+    reset to a task (rebuild)     2.742 ms
+    collect 1000 x 25 steps      14.1 s   (1.3 MB on disk; 0.563 ms per step all in)
+
+(9.0 s for the collection on a quiet machine.)
 """
 
 from __future__ import annotations
@@ -60,19 +62,21 @@ def main() -> None:
     raster_ms = _median_ms(lambda: u.render_state(pos), 2000)
     u.pybullet_image()  # first call adds visual shapes
     tiny_ms = _median_ms(u.pybullet_image, 100)
-    reset_ms = _median_ms(lambda: env.reset(seed=1), 50)
+    task = u.sample_task(rng)
+    reset_ms = _median_ms(lambda: env.reset(options={"task": task}), 50)
     env.close()
 
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp) / "data"
         t = time.perf_counter()
-        result = envs.collect(args.env, out, episodes=args.episodes, overwrite=True)
+        result = envs.collect(args.env, out, episodes=args.episodes, overwrite=True,
+                              progress=False)
         seconds = time.perf_counter() - t
     n, T = result.episodes, envs.dataset.DEFAULT_COLLECT[envs.resolve_env_id(args.env)].horizon
     print(f"env step ({u.cfg.substeps} substeps)   {step_ms:8.3f} ms")
     print(f"render numpy raster        {raster_ms:8.4f} ms")
     print(f"render pybullet tiny       {tiny_ms:8.3f} ms")
-    print(f"reset (world rebuild)      {reset_ms:8.3f} ms")
+    print(f"reset to a task (rebuild)  {reset_ms:8.3f} ms")
     print(f"collect {n} x {T} steps  {seconds:8.1f} s   ({result.bytes_on_disk / 1e6:.1f} MB on "
           f"disk; {seconds / (n * T) * 1e3:.3f} ms per step all in)")
 

@@ -27,8 +27,9 @@ import numpy as np
 
 from elast_ompl.protocols import Calibration
 
-__all__ = ["PointMassWorld", "FakeLatentModel", "PointMassEnv", "calibration_from_transitions",
-           "check_latent_model", "ModelCheckResult", "IMAGE_SHAPE"]
+__all__ = ["PointMassWorld", "FakeLatentModel", "PointMassEnv", "RandomMLPModel",
+           "calibration_from_transitions", "check_latent_model", "ModelCheckResult",
+           "IMAGE_SHAPE"]
 
 IMAGE_SHAPE = (64, 64, 3)
 _PX_LO, _PX_HI = 4.0, 59.0  # pixel centres of x (or y) = -1 and +1: the dot never clips
@@ -258,6 +259,76 @@ class FakeLatentModel:
         self.n_predicted = 0
         var = members.var(axis=0).mean(axis=1)
         return calibration_from_transitions(z, z_next, self.log_density(z, z_next), var)
+
+
+class RandomMLPModel:
+    """A LatentModel of ELAST's network sizes with random weights, for timing only.
+
+    Three dynamics members 18 -> 64 -> 64 -> 64 -> 16 (LeakyReLU, residual: z' = z + f),
+    a density MLP 32 -> 64 -> 64 -> 64 -> 1 and a policy 32 -> 64 -> 64 -> 64 -> 2, all in
+    float32 numpy like the trained model's hot calls (MEASURED.md: about 53 us for one
+    sample, 2 us a sample in batches of 64). Calibrated on its own random transitions.
+    ``encode`` is a fixed random projection of the image.
+    """
+
+    def __init__(self, latent_dim: int = 16, action_dim: int = 2, n_members: int = 3,
+                 hidden: int = 64, seed: int = 0):
+        rng = np.random.default_rng(seed)
+        self.latent_dim, self.action_dim, self.n_members = latent_dim, action_dim, n_members
+        self.action_low = -np.ones(action_dim, np.float32)
+        self.action_high = np.ones(action_dim, np.float32)
+
+        def layers(sizes, members=None):
+            out = []
+            for i, o in zip(sizes[:-1], sizes[1:]):
+                shape = (i, o) if members is None else (members, i, o)
+                w = rng.normal(0.0, 1.0 / np.sqrt(i), shape).astype(np.float32)
+                b = np.zeros((o,) if members is None else (members, 1, o), np.float32)
+                out.append((w, b))
+            return out
+
+        d, a, h = latent_dim, action_dim, hidden
+        self._dyn = layers([d + a, h, h, h, d], members=n_members)
+        self._dens = layers([2 * d, h, h, h, 1])
+        self._pol = layers([2 * d, h, h, h, a])
+        self._enc = rng.normal(0, 1e-3, (64 * 64 * 3, d)).astype(np.float32)
+        self.calibration = self._calibrate(rng)
+
+    @staticmethod
+    def _mlp(x: np.ndarray, layers) -> np.ndarray:
+        for k, (w, b) in enumerate(layers):
+            x = np.matmul(x, w) + b
+            if k < len(layers) - 1:
+                x = np.maximum(x, 0.2 * x)
+        return x
+
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        x = np.asarray(images, np.float32).reshape(len(images), -1) / 255.0
+        return (x @ self._enc).astype(np.float32)
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        x = np.concatenate([z, a], axis=1).astype(np.float32)
+        return (z[None] + 0.1 * self._mlp(x, self._dyn)).astype(np.float32)
+
+    def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        x = np.concatenate([z, z_next - z], axis=1).astype(np.float32)
+        return self._mlp(x, self._dens)[:, 0].astype(np.float32)
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        x = np.concatenate([z, z_next - z], axis=1).astype(np.float32)
+        return np.tanh(self._mlp(x, self._pol)).astype(np.float32)
+
+    def bind_context(self, context_image: np.ndarray | None) -> "RandomMLPModel":
+        return self
+
+    def _calibrate(self, rng: np.random.Generator, n: int = 4096) -> Calibration:
+        z = rng.normal(0, 1, (n, self.latent_dim)).astype(np.float32)
+        a = rng.uniform(-1, 1, (n, self.action_dim)).astype(np.float32)
+        out = self.predict(z, a)
+        z_next = out.mean(axis=0)
+        cal = calibration_from_transitions(z, z_next, self.log_density(z, z_next),
+                                           out.var(axis=0).mean(axis=1), margin=0.5)
+        return cal
 
 
 # --- the environment ----------------------------------------------------------------------

@@ -99,7 +99,8 @@ def make(name: str, **kwargs: Any) -> gym.Env:
     return gym.make(resolve_env_id(name), **kwargs)
 
 
-from envs.dataset import (  # noqa: E402  (needs resolve_env_id above)
+# dataset imports resolve_env_id lazily, so importing it here, after the definitions, is safe
+from envs.dataset import (
     CollectResult,
     CoverageResult,
     Dataset,
@@ -110,20 +111,20 @@ from envs.dataset import (  # noqa: E402  (needs resolve_env_id above)
 
 __all__ = [
     "ENV_IDS",
+    "BlockAsymEnv",
     "BlockCfg",
     "BlockEnv",
-    "BlockSEnv",
-    "BlockAsymEnv",
-    "BlockParamEnv",
     "BlockParam8Env",
-    "Task",
-    "resolve_env_id",
-    "short_name",
-    "make",
-    "collect",
-    "load_dataset",
-    "coverage",
-    "Dataset",
+    "BlockParamEnv",
+    "BlockSEnv",
     "CollectResult",
     "CoverageResult",
+    "Dataset",
+    "Task",
+    "collect",
+    "coverage",
+    "load_dataset",
+    "make",
+    "resolve_env_id",
+    "short_name",
 ]

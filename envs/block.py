@@ -10,9 +10,9 @@ All four share one design (docs/ENVIRONMENTS.md gives the reasons and the measur
   frictionless contacts with static box walls; no gravity;
 - action ``a`` in ``[-1, 1]^2``: the block velocity ``a * max_speed`` per axis for one control
   step of 0.1 s (0.15 units = 2.4 px at ``|a_i| = 1``), simulated in 16 PyBullet substeps;
-- observation: the scene rasterised in numpy at the pixel centres (the same geometry as
-  PyBullet's own camera, see ``pybullet_image``), background light grey, walls dark blue,
-  block red;
+- observation: the scene rasterised in numpy (the same geometry as PyBullet's own camera,
+  see ``pybullet_image``), obstacles at the pixel centres, the block anti-aliased by pixel
+  coverage so sub-pixel motion shows; background light grey, walls dark blue, block red;
 - success: the true block position within ``goal_tol`` = 0.2 of the goal (terminated=True);
   truncation at the appendix Table 6 limit; reward ``-||pos - goal||``.
 
@@ -34,6 +34,7 @@ import pybullet as p
 
 from envs.geometry import (
     ConfigGrid,
+    block_coverage,
     OneWay,
     block_pixel_slices,
     is_free,
@@ -201,6 +202,8 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             if context is not None:
                 raise ValueError(f"{self.name} has no context parameters; pass context=None")
             return None
+        if context is None:
+            raise ValueError(f"{self.name} needs a context ({len(self.context_names)} floats)")
         c = np.asarray(context, dtype=np.float32).reshape(-1)
         if c.shape != (len(self.context_names),):
             raise ValueError(f"{self.name} context must have shape ({len(self.context_names)},),"
@@ -371,8 +374,8 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
     def __del__(self) -> None:
         try:
             self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
+        except Exception:
+            logger.debug("close() in __del__ failed", exc_info=True)
 
     def _info(self) -> dict[str, Any]:
         return {"state": self.state(), "success": bool(
@@ -404,9 +407,11 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         scene = self._current_or(context)
         img = scene.background.copy()
-        rows, cols = block_pixel_slices(pos, self.cfg.block_half, self.cfg.half_size,
-                                        self.cfg.image_size)
-        img[rows, cols] = BLOCK_RGB
+        rows, cols, cov = block_coverage(pos, self.cfg.block_half, self.cfg.half_size,
+                                         self.cfg.image_size)
+        patch = img[rows, cols].astype(np.float32)
+        patch += cov[..., None] * (np.asarray(BLOCK_RGB, np.float32) - patch)
+        img[rows, cols] = np.rint(patch).astype(np.uint8)
         return img
 
     def render_labels(self, pos: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
@@ -520,9 +525,9 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             pts = np.stack([start, goal])
             if not is_free(pts, scene.obstacles, self.cfg.half_size, self.cfg.block_half).all():
                 continue
-            if difficulty != "easy":
-                if self._grid(scene).distances(start[None], goal[None])[0] > budget:
-                    continue
+            if difficulty != "easy" and self._grid(scene).distances(
+                    start[None], goal[None])[0] > budget:
+                continue
             break
         else:
             raise RuntimeError(f"could not sample a {difficulty} task for {self.name} in 1000 "
@@ -588,7 +593,8 @@ class BlockSEnv(BlockEnv):
         return [(x0, x1, -H + h, -y - t - h), (x0, x1, -y + t + h, y - t - h),
                 (x0, x1, y + t + h, H - h)]
 
-    def _sample_hard(self, rng, difficulty, scene):
+    def _sample_hard(self, rng: np.random.Generator, difficulty: str,
+                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
         c = self.corridors()
         if difficulty == "hard":
             a, b = c[0], c[2]
@@ -621,9 +627,10 @@ class BlockAsymEnv(BlockEnv):
         c = self.CENTRE_HALF
         return np.array([[0.0, 0.0, c, c, 0.0]])
 
-    def _sample_hard(self, rng, difficulty, scene):
+    def _sample_hard(self, rng: np.random.Generator, difficulty: str,
+                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
         H, h, c = self.cfg.half_size, self.cfg.block_half, self.CENTRE_HALF
-        x0, x1, y0, y1 = self.one_way.box
+        _, _, y0, y1 = self.one_way.box
         xs = (-H + h, -c - h)
         start = self._uniform_box(rng, (*xs, -H + h, y0 - h))
         goal = self._uniform_box(rng, (*xs, y1 + h, H - h))
@@ -653,7 +660,8 @@ class BlockParamEnv(BlockEnv):
     def _obstacles(self, context: np.ndarray | None) -> np.ndarray:
         return np.array([[float(context[0]), 0.0, self.WALL_HALF_T, self.WALL_HALF_LEN, 0.0]])
 
-    def _sample_hard(self, rng, difficulty, scene):
+    def _sample_hard(self, rng: np.random.Generator, difficulty: str,
+                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
         H, h, t, L = self.cfg.half_size, self.cfg.block_half, self.WALL_HALF_T, self.WALL_HALF_LEN
         wx = float(scene.context[0])
         left = self._uniform_box(rng, (-H + h, wx - t - h, -L, L))
@@ -708,7 +716,8 @@ class BlockParam8Env(BlockEnv):
     def _obstacles(self, context: np.ndarray | None) -> np.ndarray:
         return np.asarray(context, dtype=np.float64).reshape(self.N_RECTS, 5)
 
-    def _sample_hard(self, rng, difficulty, scene):
+    def _sample_hard(self, rng: np.random.Generator, difficulty: str,
+                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
         for _ in range(200):
             a, b = self.sample_free_positions(rng, 2, scene.context).astype(np.float64)
             if np.linalg.norm(a - b) >= self.MIN_DISTANCE:

@@ -118,7 +118,7 @@ class Dataset:
     """A loaded dataset (N episodes of T steps; S state dims; C contexts of P params)."""
 
     env_id: str
-    obs: np.ndarray  # (N, T+1, 64, 64, 3) uint8
+    obs: np.ndarray | None  # (N, T+1, 64, 64, 3) uint8; None if loaded with images=False
     actions: np.ndarray  # (N, T, 2) float32
     states: np.ndarray  # (N, T+1, S) float32
     context_index: np.ndarray | None  # (N,) int64
@@ -128,7 +128,7 @@ class Dataset:
 
     @property
     def n_episodes(self) -> int:
-        return int(self.obs.shape[0])
+        return int(self.states.shape[0])
 
     @property
     def horizon(self) -> int:
@@ -408,9 +408,11 @@ def _resume_hint(meta: dict[str, Any] | None, path: Path) -> str:
 
 
 def load_dataset(path: str | os.PathLike, env_name: str | None = None,
-                 verify: bool = True) -> Dataset:
+                 verify: bool = True, images: bool = True) -> Dataset:
     """Load a complete dataset directory; ``env_name`` (any form ``resolve_env_id`` takes)
-    checks which environment it is from; ``verify`` checks every file's sha256.
+    checks which environment it is from; ``verify`` checks every file's sha256;
+    ``images=False`` skips ``obs`` (None), for statistics on the states of a dataset whose
+    images would not fit in memory (BlockParam8's default: 6.4 GB of uint8).
 
     Raises DatasetError with what to do: missing or interrupted collection, wrong env,
     corrupted shard, unexpected shapes or dtypes.
@@ -457,23 +459,24 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
         _verify(f, s["sha256"], verify, meta, path)
         with np.load(f) as z:
             n = s["episodes"]
-            arrays = {k: z[k] for k in z.files}
-        _check(arrays.get("obs"), (n, T + 1, H, W, Ch), np.uint8, "obs", f)
+            arrays = {k: z[k] for k in z.files if images or k != "obs"}
+        if images:
+            _check(arrays.get("obs"), (n, T + 1, H, W, Ch), np.uint8, "obs", f)
         _check(arrays.get("actions"), (n, T, 2), np.float32, "actions", f)
         _check(arrays.get("states"), (n, T + 1, S), np.float32, "states", f)
         if param:
             _check(arrays.get("context_index"), (n,), np.int64, "context_index", f)
-        for k in parts:
+        for k, part in parts.items():
             if k in arrays:
-                parts[k].append(arrays[k])
+                part.append(arrays[k])
     cat = {k: np.concatenate(v) for k, v in parts.items() if v}
-    if cat["obs"].shape[0] != meta["episodes"]:
-        raise DatasetError(f"{path}: shards hold {cat['obs'].shape[0]} episodes, meta.json "
+    if cat["states"].shape[0] != meta["episodes"]:
+        raise DatasetError(f"{path}: shards hold {cat['states'].shape[0]} episodes, meta.json "
                            f"says {meta['episodes']}")
     if param and (cat["context_index"].min() < 0
                   or cat["context_index"].max() >= meta["n_contexts"]):
         raise DatasetError(f"{path}: context_index out of range [0, {meta['n_contexts']})")
-    return Dataset(env_id=meta["env_id"], obs=cat["obs"], actions=cat["actions"],
+    return Dataset(env_id=meta["env_id"], obs=cat.get("obs"), actions=cat["actions"],
                    states=cat["states"], context_index=cat.get("context_index"),
                    context_images=ctx_images, context_params=ctx_params, meta=meta)
 
@@ -554,6 +557,13 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("path")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return _run(args)
+    except DatasetError as e:
+        parser.exit(2, f"error: {e}\n")
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.cmd == "collect":
         r = collect(args.env, args.out, args.episodes, args.seed, not args.quiet,
                     horizon=args.horizon, per_context=args.per_context,
@@ -562,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
               f"written, {r.shards_skipped} kept), {r.bytes_on_disk / 1e6:.1f} MB, "
               f"{r.seconds:.1f} s -> {r.path}")
     elif args.cmd == "coverage":
-        d = load_dataset(args.path)
+        d = load_dataset(args.path, images=False)
         r = coverage(d, cells=args.cells)
         extra = ("" if r.per_context is None else
                  f" (mean of {len(r.per_context)} contexts, min {np.nanmin(r.per_context):.3f})")

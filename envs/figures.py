@@ -45,7 +45,7 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
         panels.append(("geodesic path", base.context_image(task.context)))
         panels += [(f"data t={t}", frames[t]) for t in (0, 8, 16, 25)]
         H = base.cfg.half_size
-        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.75), dpi=100)
+        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
         for ax, (title, img) in zip(axes, panels):
             ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest")
             ax.set_title(title, fontsize=7)

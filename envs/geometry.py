@@ -130,6 +130,28 @@ def block_pixel_slices(pos: np.ndarray, block_half: float, half_size: float,
     return slice(r0, r1 + 1), slice(c0, c1 + 1)
 
 
+def block_coverage(pos: np.ndarray, block_half: float, half_size: float,
+                   size: int) -> tuple[slice, slice, np.ndarray]:
+    """Anti-aliased footprint of the axis-aligned block at ``pos``: the pixel window it
+    touches and, per pixel of it, the fraction of the pixel's area it covers (a camera's
+    box filter). Sub-pixel motion changes the image, so the position is recoverable from it
+    to a fraction of a pixel, not only to the pixel grid."""
+    s = 2.0 * half_size / size
+    x0 = (float(pos[0]) - block_half + half_size) / s
+    x1 = (float(pos[0]) + block_half + half_size) / s
+    y0 = (half_size - float(pos[1]) - block_half) / s
+    y1 = (half_size - float(pos[1]) + block_half) / s
+    c0, c1 = max(int(np.floor(x0)), 0), min(int(np.ceil(x1)), size)
+    r0, r1 = max(int(np.floor(y0)), 0), min(int(np.ceil(y1)), size)
+    if c1 <= c0 or r1 <= r0:
+        return slice(0, 0), slice(0, 0), np.zeros((0, 0), np.float32)
+    cols = np.arange(c0, c1)
+    rows = np.arange(r0, r1)
+    cx = np.clip(np.minimum(x1, cols + 1) - np.maximum(x0, cols), 0.0, 1.0)
+    cy = np.clip(np.minimum(y1, rows + 1) - np.maximum(y0, rows), 0.0, 1.0)
+    return slice(r0, r1), slice(c0, c1), (cy[:, None] * cx[None, :]).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class OneWay:
     """A region whose flow forbids motion against ``direction`` (the BlockAsym stream).

@@ -98,8 +98,9 @@ class TransitionChecker:
         out = _check("predict", self.model.predict(z, a), (self.n_members, b, self.dim))
         if self.single_model:
             return np.asarray(out[0], np.float32), np.zeros(b, np.float32)
-        mean = out.mean(axis=0, dtype=np.float32)
-        var = out.var(axis=0, dtype=np.float32).mean(axis=1)
+        mean = out.sum(axis=0) * np.float32(1.0 / self.n_members)
+        dev = out - mean
+        var = np.einsum("mbd,mbd->b", dev, dev) * np.float32(1.0 / (self.n_members * self.dim))
         return mean, var
 
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:

@@ -8,8 +8,8 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-import envs  # noqa: E402
-from envs.block import BLOCK_RGB  # noqa: E402
+import envs
+from envs.block import BLOCK_RGB
 
 pytestmark = pytest.mark.pybullet
 
@@ -94,9 +94,14 @@ def test_task_fields_and_images(env, name):
     np.testing.assert_array_equal(obs, u.render_state(task.start))
     np.testing.assert_array_equal(info["state"][:2], task.start)
     np.testing.assert_array_equal(u.context_image(), u.render_state(np.array([99.0, 99.0])))
-    block = np.all(obs == BLOCK_RGB, axis=-1)
+    # anti-aliased: the footprint (pixels the block touches) spans 5-6 px, its fully
+    # covered core 3-5 px
+    block = np.any(obs != u.context_image(), axis=-1)
     rows, cols = np.nonzero(block)
-    assert 4 <= np.ptp(rows) + 1 <= 5 and 4 <= np.ptp(cols) + 1 <= 5  # about 5 px wide
+    assert 5 <= np.ptp(rows) + 1 <= 6 and 5 <= np.ptp(cols) + 1 <= 6
+    core = np.all(obs == BLOCK_RGB, axis=-1)
+    rows, cols = np.nonzero(core)
+    assert 3 <= np.ptp(rows) + 1 <= 5 and 3 <= np.ptp(cols) + 1 <= 5
     with pytest.raises(ValueError, match="difficulty"):
         u.sample_task(np.random.default_rng(0), "impossible")
 
@@ -163,3 +168,13 @@ def test_reset_rejects_bad_input(env, name):
     if not CONTEXT_DIMS[name]:
         with pytest.raises(ValueError, match="no context"):
             u.render_state(np.zeros(2), context=np.zeros(1))
+
+
+def test_envs_never_imports_torch_ompl_or_sibling_packages():
+    import subprocess
+    import sys
+
+    code = ("import sys, envs, envs.controllers, envs.dataset, envs.figures; "
+            "bad = [m for m in ('torch', 'ompl', 'training', 'elast_ompl') if m in sys.modules]; "
+            "sys.exit(str(bad) if bad else 0)")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)

@@ -107,7 +107,7 @@ def test_interrupted_parameterised_collection_resumes_bitwise(tmp_path, monkeypa
             raise RuntimeError("boom")
 
     monkeypatch.setattr(ds, "_after_shard", crash)
-    kw = dict(episodes=12, horizon=5, per_context=4, shard_size=5, progress=False)
+    kw = {"episodes": 12, "horizon": 5, "per_context": 4, "shard_size": 5, "progress": False}
     with pytest.raises(RuntimeError):
         envs.collect("BlockParam", out, **kw)
     monkeypatch.setattr(ds, "_after_shard", lambda path, index: None)
@@ -176,7 +176,8 @@ def test_missing_and_malformed_datasets_are_refused(tmp_path, blocks_dir):
 
 
 def test_coverage_of_a_small_dataset(blocks_dir):
-    d = envs.load_dataset(blocks_dir)
+    d = envs.load_dataset(blocks_dir, images=False)
+    assert d.obs is None and d.n_episodes == 25
     cov = envs.coverage(d)  # makes its own env from d.env_id
     assert cov.per_context is None and cov.cells == 16 and cov.n_states == 25 * 7
     assert 0.05 < cov.fraction < 1.0

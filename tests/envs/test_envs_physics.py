@@ -99,7 +99,13 @@ def test_raster_matches_pybullet_camera(name):
             cb = np.argwhere(labels == 2).mean(axis=0)
             cr = np.argwhere(raster == 2).mean(axis=0)
             assert np.abs(cb - cr).max() < 1.0, (cb, cr)
-            obs = u.render_state(u.block_position)
-            np.testing.assert_array_equal(np.all(obs == (220, 40, 40), axis=-1), raster == 2)
+            obs = u.render_state(u.block_position).astype(float)
+            bg = u.context_image().astype(float)
+            # anti-aliased observation: coverage weights recover the centroid sub-pixel
+            w = np.abs(obs - bg).sum(-1) / np.abs(np.array([220, 40, 40]) - bg).sum(-1)
+            assert np.all(w[raster == 2] > 0.2)  # every pixel centre inside is drawn
+            rr, cc = np.mgrid[0:64, 0:64]
+            co = np.array([(w * rr).sum(), (w * cc).sum()]) / w.sum()
+            assert np.abs(co - cb).max() < 0.75, (co, cb)
     finally:
         env.close()

@@ -71,7 +71,7 @@ def test_blocks_difficulties_put_walls_between_start_and_goal(made):
 
 def test_asym_cases_straddle_the_stream(made):
     u = made["BlockAsym"].unwrapped
-    x0, x1, y0, y1 = u.one_way.box
+    _, x1, y0, y1 = u.one_way.box
     rng = np.random.default_rng(14)
     for _ in range(20):
         t = u.sample_task(rng)

@@ -1,0 +1,283 @@
+"""The latent planning problem in OMPL: the one place the adapters are wired together.
+
+``build_problem(model, z_start, z_goal, cfg)`` returns a ``LatentProblem`` that owns an
+``oc.SimpleSetup`` with
+
+* the latent ``RealVectorStateSpace`` (calibration bounds) and the action
+  ``RealVectorControlSpace`` (``spaces``), one control = one model step;
+* the ensemble-mean ``LatentPropagator`` with rejection-by-out-of-bounds (``propagator``)
+  and the ``satisfiesBounds`` validity checker (``validity``);
+* an ``ob.GoalState`` at z_goal with threshold = the goal radius (``goals``).
+
+Every planner, ELAST or stock, solves that same problem. ``make_planner(name, ...)`` makes
+"elast", "rrt", "est" or "kpiece1" for it, and ``plan_with(name, model, z_start, z_goal,
+cfg)`` runs one query with any of them and returns a ``PlanResult``, under the same time
+limit or the same iteration budget (model propagations) for all.
+
+OMPL objects alive at interpreter exit make nanobind print pages of "leaked instance"
+warnings. ``LatentProblem`` is a context manager; ``close()`` drops every OMPL reference
+it holds, and problems still open at exit are closed by an ``atexit`` hook. Results
+(``PlanResult``) are plain numpy, so nothing OMPL needs to outlive the ``with`` block.
+"""
+
+from __future__ import annotations
+
+import atexit
+import gc
+import logging
+import time
+import weakref
+
+import numpy as np
+from ompl import base as ob
+from ompl import control as oc
+from ompl import util as ou
+
+from elast_ompl.goals import make_goal
+from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.elast import ELAST
+from elast_ompl.planner.result import PlanResult, PlanStatus
+from elast_ompl.planner.search import SAME_STATE_ATOL, _as_latent
+from elast_ompl.propagator import LatentPropagator
+from elast_ompl.protocols import Calibration, LatentModel
+from elast_ompl.spaces import (make_control_space, make_state_space, new_state,
+                               path_to_arrays)
+from elast_ompl.validity import bounds_checker
+
+__all__ = ["LatentProblem", "build_problem", "make_planner", "plan_with", "PLANNER_NAMES",
+           "quiet_ompl"]
+
+log = logging.getLogger(__name__)
+
+PLANNER_NAMES = ("elast", "rrt", "est", "kpiece1")
+_STOCK = {"rrt": oc.RRT, "est": oc.EST, "kpiece1": oc.KPIECE1}
+# Safety net for stock planners under an iteration budget: they could otherwise run forever
+# if every propagation were rejected before the budget is spent.
+DEFAULT_MAX_TIME_S = 60.0
+
+_open_problems: "weakref.WeakSet[LatentProblem]" = weakref.WeakSet()
+
+
+def quiet_ompl(level: str = "warn") -> None:
+    """Set OMPL's console log level ("debug", "info", "warn", "error", "none")."""
+    levels = {"debug": ou.LOG_DEBUG, "info": ou.LOG_INFO, "warn": ou.LOG_WARN,
+              "error": ou.LOG_ERROR, "none": ou.LOG_NONE}
+    ou.setLogLevel(levels[level])
+
+
+def make_planner(name: str, si: oc.SpaceInformation, model: LatentModel | None = None,
+                 cfg: ElastCfg = ElastCfg()) -> ob.Planner:
+    """A planner for the latent problem: "elast" (needs ``model``), "rrt", "est", "kpiece1".
+
+    The stock planners run with OMPL's defaults (RRT goal bias 0.05; KPIECE1 on the state
+    space's default projection). ``oc.SST`` and ``oc.PDST`` have no Python constructor in
+    ompl 2.0.1 and are not offered.
+    """
+    key = name.lower()
+    if key == "elast":
+        if model is None:
+            raise ValueError("make_planner('elast', ...) needs the model")
+        return ELAST(si, model, cfg)
+    if key in _STOCK:
+        return _STOCK[key](si)
+    raise ValueError(f"unknown planner {name!r}; choose one of {PLANNER_NAMES}")
+
+
+class LatentProblem:
+    """One latent query as an ``oc.SimpleSetup``, with the adapters wired in.
+
+    Use it as a context manager (or call ``close()``): afterwards it holds no OMPL object.
+
+    Args:
+        model: a LatentModel bound to its context.
+        z_start, z_goal: (D,) latents.
+        cfg: ElastCfg: thresholds and ablation switches for the propagator too; its
+            goal_radius (None: r_neigh) becomes the goal threshold.
+
+    Attributes:
+        ss, si, space, cspace, goal: the OMPL objects (None once closed).
+        propagator: the LatentPropagator (``n_calls`` counts propagations).
+        goal_radius: the goal threshold.
+    """
+
+    def __init__(self, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+                 cfg: ElastCfg = ElastCfg()):
+        self.model, self.cfg = model, cfg
+        cal = Calibration.from_any(model.calibration)
+        self.dim, self.action_dim = int(model.latent_dim), int(model.action_dim)
+        self.z_start = _as_latent("z_start", z_start, self.dim)
+        self.z_goal = _as_latent("z_goal", z_goal, self.dim)
+        self.goal_radius = (float(cfg.goal_radius) if cfg.goal_radius is not None
+                            else cfg.r_neigh_scale * float(cal.d_avg))
+        self.space = make_state_space(cal, self.dim)
+        self.cspace = make_control_space(self.space, model.action_low, model.action_high)
+        self.ss = oc.SimpleSetup(self.cspace)
+        self.si = self.ss.getSpaceInformation()
+        self.si.setPropagationStepSize(1.0)
+        self.si.setMinMaxControlDuration(1, 1)
+        self.propagator = LatentPropagator(model, cfg)
+        self.ss.setStatePropagator(self.propagator)
+        self.ss.setStateValidityChecker(bounds_checker(self.space))
+        self.ss.setStartState(new_state(self.si, self.z_start))
+        self.goal = make_goal(self.si, self.z_goal, self.goal_radius)
+        self.ss.setGoal(self.goal)
+        self.planner_name: str | None = None
+        self.planner: ob.Planner | None = None
+        _open_problems.add(self)
+
+    # --- lifetime -----------------------------------------------------------------------
+    def __enter__(self) -> "LatentProblem":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self.ss is None
+
+    def close(self) -> None:
+        """Drop every OMPL object (idempotent)."""
+        if self.ss is not None:
+            self.ss.clear()
+        self.planner = self.goal = self.ss = self.si = self.cspace = self.space = None
+        _open_problems.discard(self)
+
+    # --- planning -----------------------------------------------------------------------
+    def set_planner(self, planner: str | ob.Planner) -> ob.Planner:
+        """Use a planner by name (``PLANNER_NAMES``) or a ready ``ob.Planner``."""
+        self._check_open()
+        if isinstance(planner, str):
+            self.planner_name = planner.lower()
+            planner = make_planner(planner, self.si, self.model, self.cfg)
+        else:
+            self.planner_name = planner.getName().lower()
+        self.planner = planner
+        self.ss.setPlanner(planner)
+        return planner
+
+    def solve(self, time_limit: float | None = None, iteration_budget: int | None = None
+              ) -> PlanResult:
+        """Run the current planner once; returns a PlanResult (numpy only).
+
+        Args:
+            time_limit: seconds; None for no time limit (stock planners then stop at
+                ``DEFAULT_MAX_TIME_S`` at the latest).
+            iteration_budget: stop a stock planner after this many propagations (None: the
+                ELAST budget ``cfg.n_iter``, for an equal-budget comparison). ELAST's own
+                budget is ``cfg.n_iter``; pass ``cfg.replace(n_iter=...)`` to change it.
+        """
+        self._check_open()
+        if self.planner is None:
+            self.set_planner("elast")
+        self.ss.clear()
+        prop = self.propagator
+        is_elast = isinstance(self.planner, ELAST)
+        budget = int(self.cfg.n_iter if iteration_budget is None else iteration_budget)
+        limit = time_limit if time_limit is not None else (None if is_elast else DEFAULT_MAX_TIME_S)
+        n0 = prop.n_calls
+        t0 = time.perf_counter()
+        deadline = None if limit is None else t0 + float(limit)
+        if is_elast:
+            ptc = (ob.plannerNonTerminatingCondition() if deadline is None
+                   else ob.timedPlannerTerminationCondition(float(limit)))
+        else:
+            stop_at = n0 + budget
+
+            def done() -> bool:
+                return prop.n_calls >= stop_at or (deadline is not None
+                                                   and time.perf_counter() >= deadline)
+
+            ptc = ob.PlannerTerminationCondition(done)
+        status = self.ss.solve(ptc)
+        elapsed = time.perf_counter() - t0
+        if is_elast:
+            res = self.planner.last_result
+            if res is None:  # the planner refused the query (invalid start, goal type)
+                return self._failed(status, elapsed)
+            return res
+        return self._stock_result(status, elapsed, prop.n_calls - n0)
+
+    def _stock_result(self, status: ob.PlannerStatus, elapsed: float, n_prop: int) -> PlanResult:
+        pd = ob.PlannerData(self.si)
+        self.planner.getPlannerData(pd)
+        n_nodes = pd.numVertices()
+        del pd
+        if not self.ss.haveSolutionPath():
+            return self._failed(status, elapsed, n_nodes=n_nodes, n_iter=n_prop)
+        latents, actions, _ = path_to_arrays(self.ss.getSolutionPath(), self.dim,
+                                             self.action_dim)
+        exact = bool(self.ss.haveExactSolutionPath())
+        gdist = float(np.linalg.norm(latents[-1] - self.z_goal))
+        seg = np.linalg.norm(np.diff(latents, axis=0), axis=1)
+        replay = np.zeros(len(actions), np.float32)
+        if len(actions):
+            mean, _ = self.propagator.checker.predict(latents[:-1], actions)
+            replay = np.linalg.norm(mean - latents[1:], axis=1).astype(np.float32)
+        msg = "" if exact else f"goal not reached: the path ends {gdist:.4g} from z_goal"
+        return PlanResult(
+            status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE, latents=latents,
+            actions=actions, edge_kinds=np.ones(len(actions), np.int8), cost=float(seg.sum()),
+            goal_distance=gdist, n_nodes=n_nodes, n_iter_done=n_prop,
+            n_rejected_density=0, time_s=elapsed, planner=self.planner_name or "stock",
+            message=msg, replay_error=replay)
+
+    def _failed(self, status: ob.PlannerStatus, elapsed: float, n_nodes: int = 0,
+                n_iter: int = 0) -> PlanResult:
+        return PlanResult(
+            status=PlanStatus.TIMEOUT, latents=self.z_start[None].copy(),
+            actions=np.zeros((0, self.action_dim), np.float32), edge_kinds=np.zeros(0, np.int8),
+            cost=0.0, goal_distance=float(np.linalg.norm(self.z_goal - self.z_start)),
+            n_nodes=n_nodes, n_iter_done=n_iter, time_s=elapsed,
+            planner=self.planner_name or "unknown",
+            message=f"no solution path (OMPL status: {status.asString()})")
+
+    def _check_open(self) -> None:
+        if self.ss is None:
+            raise RuntimeError("this LatentProblem is closed")
+
+
+def build_problem(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+                  cfg: ElastCfg = ElastCfg(), planner: str | None = None) -> LatentProblem:
+    """Build the latent ``oc.SimpleSetup`` for one query (see ``LatentProblem``)."""
+    prob = LatentProblem(model, z_start, z_goal, cfg)
+    if planner is not None:
+        prob.set_planner(planner)
+    return prob
+
+
+def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+              cfg: ElastCfg = ElastCfg(), time_limit: float | None = None,
+              iteration_budget: int | None = None, quiet: bool = True) -> PlanResult:
+    """Plan one query with any planner in ``PLANNER_NAMES`` on the same problem.
+
+    Fair comparison: every planner sees the same start, goal radius, propagator and
+    rejection. With ``time_limit`` all get that time (ELAST stops earlier once its
+    ``cfg.n_iter`` iterations are done); without it, the stock planners get
+    ``iteration_budget`` propagations (default ``cfg.n_iter``), ELAST ``cfg.n_iter``
+    candidate expansions.
+
+    Args:
+        quiet: lower OMPL's console output to warnings (a global OMPL setting).
+    """
+    if quiet:
+        quiet_ompl("warn")
+    z_start = _as_latent("z_start", z_start, int(model.latent_dim))
+    z_goal = _as_latent("z_goal", z_goal, int(model.latent_dim))
+    if planner.lower() != "elast" and np.linalg.norm(z_goal - z_start) <= SAME_STATE_ATOL:
+        # OMPL's stock planners would still expand; the answer is known
+        return PlanResult(status=PlanStatus.EXACT, latents=z_start[None].copy(),
+                          actions=np.zeros((0, int(model.action_dim)), np.float32),
+                          edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=0.0,
+                          n_nodes=1, n_iter_done=0, planner=planner.lower(), trivial=True,
+                          message="start equals goal: trivial plan with no actions")
+    with build_problem(model, z_start, z_goal, cfg, planner=planner) as prob:
+        return prob.solve(time_limit=time_limit, iteration_budget=iteration_budget)
+
+
+@atexit.register
+def _close_open_problems() -> None:
+    # Before interpreter teardown: release OMPL objects so nanobind finds no leaks.
+    for prob in list(_open_problems):
+        prob.close()
+    gc.collect()
