@@ -37,6 +37,8 @@ class DiagnoseResult:
     wall_shortcut_pairs: int
     same_side_rejection: float
     same_side_pairs: int
+    latent_geodesic_spearman: float
+    near_pairs: int
     d_avg: float
     r_neigh: float
 
@@ -140,27 +142,40 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     fin = np.isfinite(lg) & np.isfinite(geo)
     graph_sp = float(spearmanr(lg[fin], geo[fin]).statistic) if fin.sum() > 10 else float("nan")
 
-    # wall shortcuts: latent neighbours whose true geodesic is much longer than the
-    # straight line (the wall lies between them), against same-side pairs at equal distance
-    i, j = rng.integers(0, len(zf), (2, 200_000))
-    near = np.linalg.norm(zf[i] - zf[j], axis=1) < cal.r_neigh
-    i, j = i[near], j[near]
+    # wall shortcuts: every pair of held-out states whose latents lie within r_neigh (the
+    # edges the planner could take) and whose true geodesic is much longer than the straight
+    # line (a wall lies between them), against same-side pairs at matched distances
+    nn_r = NearestNeighbors(radius=cal.r_neigh).fit(zf)
+    nb = nn_r.radius_neighbors(zf, return_distance=False)
+    i = np.repeat(np.arange(len(zf)), [len(x) for x in nb])
+    j = np.concatenate(nb) if len(nb) else np.zeros(0, int)
+    keep = i < j
+    i, j = i[keep], j[keep]
+    if len(i) > 100_000:
+        sub = rng.choice(len(i), 100_000, replace=False)
+        i, j = i[sub], j[sub]
     eu = np.linalg.norm(pf[i] - pf[j], axis=1)
     geo = env.unwrapped.geodesic_distances(pf[i], pf[j], context=ctx0)
-    wall = (geo > 1.5 * eu + 0.3) & np.isfinite(geo)
-    same = np.abs(geo - eu) < 0.05 * eu + 0.02
-    rej = m0.log_density(zf[i], zf[j]) < thr
+    geo_back = env.unwrapped.geodesic_distances(pf[j], pf[i], context=ctx0)
+    geo = np.minimum(geo, geo_back)  # directed envs (BlockAsym): either way round
+    wall = (geo > 1.5 * eu + 0.3) | ~np.isfinite(geo)
+    same = np.abs(geo - eu) < 0.05 * eu + 0.05
+    rej = (m0.log_density(zf[i], zf[j]) < thr) & (m0.log_density(zf[j], zf[i]) < thr)
     wall_rej = float(rej[wall].mean()) if wall.any() else float("nan")
-    # same-side pairs matched to the wall pairs' straight-line distances
-    same_idx = np.flatnonzero(same)
-    if wall.any() and len(same_idx):
-        bins = np.quantile(eu[wall], np.linspace(0, 1, 6))
-        bins[-1] += 1e-6
-        keep = same_idx[(eu[same_idx] >= bins[0]) & (eu[same_idx] < bins[-1])]
-        same_rej = float(rej[keep].mean()) if len(keep) else float("nan")
-        n_same = int(len(keep))
+    if wall.any():
+        lo, hi = np.quantile(eu[wall], [0.05, 0.95])
+        matched = same & (eu >= lo) & (eu <= hi)
     else:
-        same_rej, n_same = float("nan"), int(len(same_idx))
+        matched = same
+    same_rej = float(rej[matched].mean()) if matched.any() else float("nan")
+    n_same = int(matched.sum())
+
+    # latent distance against the true geodesic (for reference beside the position figure)
+    gi, gj = rng.integers(0, len(pf), (2, 3000))
+    geo_pairs = env.unwrapped.geodesic_distances(pf[gi], pf[gj], context=ctx0)
+    okg = np.isfinite(geo_pairs)
+    lat_geo = float(spearmanr(np.linalg.norm(zf[gi] - zf[gj], axis=1)[okg],
+                              geo_pairs[okg]).statistic)
 
     return DiagnoseResult(
         env_id=getattr(model, "env_id", ""), encoder_kind=getattr(model, "encoder_kind", ""),
@@ -169,4 +184,5 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         graph_pairs=int(fin.sum()), dynamics_rel_error=dyn_rel, density_auc=auc,
         false_rejection=false_rej, wall_shortcut_rejection=wall_rej,
         wall_shortcut_pairs=int(wall.sum()), same_side_rejection=same_rej,
-        same_side_pairs=n_same, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))
+        same_side_pairs=n_same, latent_geodesic_spearman=lat_geo,
+        near_pairs=int(len(i)), d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))

@@ -8,9 +8,11 @@ protocol checker for any LatentModel.
   embedding of the position into D = 16 dimensions (configurable). Its ensemble mean is the
   true dynamics but ignores the wall (clipped to the square only); its density forbids any
   transition whose segment crosses the wall or that is longer than a step; its members
-  spread apart outside the data's support (|x|, |y| <= 0.9), so variance rejection has
-  work to do near the rim. Calibrated from its own random transitions with the percentile
-  rule of METHOD.md section 3.
+  spread apart outside the data's support (|x|, |y| <= 0.9, where its calibration data
+  lies), so variance rejection keeps plans off the rim between the support and the
+  square. It is calibrated from its own random transitions with the percentile rule of
+  METHOD.md section 3.
+* ``RandomMLPModel``: ELAST's network sizes with random weights, for timing.
 * ``PointMassEnv``: the world behind the gymnasium API (image observations,
   ``info["success"]``), so MPC runs without a simulator.
 * ``check_latent_model``: checks any model against ``elast_ompl.protocols.LatentModel``.
@@ -206,10 +208,17 @@ class FakeLatentModel:
     def render(self, pos: np.ndarray) -> np.ndarray:
         return self.world.render(pos)
 
+    def wall_crossings(self, latents: np.ndarray) -> int:
+        """Segments of a latent path whose true 2-D positions touch the wall."""
+        p = self.positions(latents)
+        if len(p) < 2:
+            return 0
+        return int(self.world.crosses_wall(p[:-1], p[1:]).sum())
+
     def spread(self, p: np.ndarray) -> np.ndarray:
         """(B,) member spread: small on the data's support, growing over the rim."""
-        out = np.maximum(np.abs(p).max(axis=1) - self.world.support, 0.0)
-        return 0.01 + 2.0 * out
+        r = np.abs(p).max(axis=1)
+        return 0.01 + 0.005 * r + 2.0 * np.maximum(r - self.world.support, 0.0)
 
     # protocol
     def encode(self, images: np.ndarray) -> np.ndarray:
@@ -251,9 +260,12 @@ class FakeLatentModel:
         return self
 
     def _calibrate(self, rng: np.random.Generator, n: int) -> Calibration:
-        p = self.world.sample_free(rng, n)
-        a = rng.uniform(-1.0, 1.0, (n, 2))
+        # the data: random steps that stay within the support (a random policy's coverage)
+        p = self.world.sample_free(rng, 2 * n)
+        a = rng.uniform(-1.0, 1.0, (2 * n, 2))
         q = self.world.dynamics(p, a)
+        inside = np.abs(q).max(axis=1) <= self.world.support
+        p, a, q = p[inside][:n], a[inside][:n], q[inside][:n]
         z, z_next = self.embed(p), self.embed(q)
         members = self.predict(z, a)
         self.n_predicted = 0

@@ -18,7 +18,9 @@ re-propagates every control of the path. ELAST's REWIRED and GOAL edges carry th
 proposal pi(a | z_i, z_j) and were never propagated, so re-propagating them need not land
 on the next state: a path with such edges usually reports "correct solution" false. This
 is expected, not an error; ``PlanResult.edge_kinds`` says which edges these are and
-``PlanResult.replay_error`` by how much they miss.
+``PlanResult.replay_error`` by how much they miss. ``check()`` compares at float epsilon
+(1.2e-7) in double precision, so with a float32 model even a propagated edge can fail it:
+a single-sample prediction may round differently from the batched one (measured ~1e-7).
 """
 
 from __future__ import annotations

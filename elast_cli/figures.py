@@ -1,0 +1,81 @@
+"""Pictures of plans and episodes: start, goal, the tree and path in a 2-D Isomap
+projection of the latent space (scikit-learn), and GIFs of executed episodes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["isomap_2d", "save_plan_figure", "save_episode_gif"]
+
+
+def isomap_2d(fit_points: np.ndarray, *others: np.ndarray, n_fit: int = 1200,
+              n_neighbors: int = 10, seed: int = 0):
+    """Fit Isomap on (a subsample of) ``fit_points`` and project it and ``others``."""
+    from sklearn.manifold import Isomap
+    rng = np.random.default_rng(seed)
+    sub = fit_points
+    if len(sub) > n_fit:
+        sub = sub[rng.choice(len(sub), n_fit, replace=False)]
+    iso = Isomap(n_neighbors=min(n_neighbors, len(sub) - 1), n_components=2).fit(sub)
+    return [iso.transform(x) if len(x) else np.zeros((0, 2)) for x in (fit_points, *others)]
+
+
+def save_plan_figure(path: str | Path, model, task, episode, title: str = "") -> Path:
+    """start | goal | final state | tree (first plan) and path in Isomap."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    path = Path(path)
+    plan = episode.plans[0] if episode.plans else None
+    fig, ax = plt.subplots(1, 4, figsize=(13, 3.4), gridspec_kw={"width_ratios": [1, 1, 1, 1.6]})
+    start = episode.observations[0] if episode.observations else task.goal_image
+    last = episode.observations[-1] if episode.observations else task.goal_image
+    for a, img, t in zip(ax[:3], (start, task.goal_image, last),
+                         ("start", "goal", f"after {episode.steps} steps")):
+        a.imshow(img)
+        a.set_title(t)
+        a.axis("off")
+    a = ax[3]
+    if plan is not None and plan.tree is not None and plan.tree.n_nodes > 3:
+        tree = plan.tree
+        executed = np.asarray(episode.latents)
+        pts, path_xy, exec_xy = isomap_2d(tree.states, plan.latents, executed)
+        has_parent = tree.parent >= 0
+        for i in np.flatnonzero(has_parent)[:4000]:
+            p = tree.parent[i]
+            a.plot([pts[p, 0], pts[i, 0]], [pts[p, 1], pts[i, 1]], color="#9ab", lw=0.4)
+        a.plot(path_xy[:, 0], path_xy[:, 1], color="tab:orange", lw=2, label="plan")
+        a.plot(exec_xy[:, 0], exec_xy[:, 1], color="tab:red", lw=1, ls="--", label="executed")
+        a.scatter(*path_xy[0], c="g", s=40, zorder=3, label="start")
+        a.scatter(*path_xy[-1], c="k", marker="*", s=80, zorder=3, label="plan end")
+        a.legend(fontsize=7, loc="best")
+        a.set_title(f"tree ({tree.n_nodes} nodes) and path, Isomap; "
+                    f"{'exact' if plan.exact else 'approximate'}", fontsize=9)
+    else:
+        a.text(0.5, 0.5, "no tree to show", ha="center")
+    a.set_xticks([])
+    a.set_yticks([])
+    res = "success" if episode.success else "failure"
+    fig.suptitle(f"{title}: {res} in {episode.steps} steps")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def save_episode_gif(path: str | Path, observations: list[np.ndarray],
+                     goal_image: np.ndarray, scale: int = 3, fps: int = 10) -> Path:
+    """Each frame: the observation beside the goal image, upscaled."""
+    import imageio.v2 as imageio
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = []
+    sep = np.full((goal_image.shape[0], 2, 3), 255, np.uint8)
+    for obs in observations:
+        f = np.concatenate([obs, sep, goal_image], 1)
+        frames.append(np.repeat(np.repeat(f, scale, 0), scale, 1))
+    imageio.mimsave(path, frames or [goal_image], duration=1.0 / fps, loop=0)
+    return path

@@ -1,0 +1,143 @@
+"""One latent planning query through ``ompl.tools.Benchmark``, with OMPL's log and the
+SQLite database that ``ompl_benchmark_statistics`` builds (open it in Planner Arena).
+
+Two columns are added to every run in the log, in OMPL's log convention (``name TYPE``):
+``final latent distance to goal REAL`` and ``tree size INTEGER``.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_benchmark", "add_run_columns"]
+
+log = logging.getLogger(__name__)
+
+EXTRA_COLUMNS = ("final latent distance to goal REAL", "tree size INTEGER")
+
+
+def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list[str], *,
+                  runs: int, out_dir: str | Path, env_id: str, time_limit: float | None = None,
+                  n_iter: int | None = None, seed: int = 0, memory_mb: float = 4096.0) -> dict:
+    """Benchmark ``planners`` on one latent query; returns a summary dict (per planner:
+    solved fraction, median time, median goal distance, median tree size)."""
+    from ompl import base as ob
+    from ompl import tools as ot
+
+    from elast_ompl import ElastCfg, build_problem, make_planner, quiet_ompl
+    from elast_ompl.problem import path_to_arrays
+
+    short = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    cfg = ElastCfg.for_env(short, seed=seed)
+    if n_iter is not None:
+        cfg = cfg.replace(n_iter=n_iter)
+    time_limit = float(time_limit) if time_limit is not None else 2.0
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path, db_path = out / "benchmark.log", out / "benchmark.db"
+    quiet_ompl("warn")
+    extra: dict[str, list[tuple[float, int]]] = {}
+    with build_problem(model, z_start, z_goal, cfg) as prob:
+        bench = ot.Benchmark(prob.ss, f"{short} latent query")
+        made = []
+        for name in planners:
+            p = make_planner(name, prob.si, model, cfg)
+            made.append(p)
+            bench.addPlanner(p)
+
+        def post_run(planner, run) -> None:
+            name = planner.getName()
+            last = getattr(planner, "last_result", None)
+            if last is not None:
+                rec = (float(last.goal_distance), int(last.n_nodes))
+            else:
+                pd = ob.PlannerData(prob.si)
+                planner.getPlannerData(pd)
+                size = int(pd.numVertices())
+                del pd
+                dist = float(np.linalg.norm(prob.z_start - prob.z_goal))
+                if prob.ss.haveSolutionPath():
+                    lat, _, _ = path_to_arrays(prob.ss.getSolutionPath(), prob.dim,
+                                               prob.action_dim)
+                    dist = float(np.linalg.norm(lat[-1] - prob.z_goal))
+                rec = (dist, size)
+            extra.setdefault(name, []).append(rec)
+
+        bench.setPostRunEvent(post_run)
+        req = ot.Benchmark.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False) \
+            if hasattr(ot.Benchmark, "Request") else ot.Request(time_limit, memory_mb, int(runs),
+                                                                 0.5, True, False, False)
+        t0 = time.perf_counter()
+        bench.benchmark(req)
+        wall = time.perf_counter() - t0
+        bench.saveResultsToFile(str(log_path))
+        bench.setPostRunEvent(lambda planner, run: None)
+        del bench, made
+    add_run_columns(log_path, extra)
+    _statistics(log_path, db_path)
+    summary = {"env_id": env_id, "runs": runs, "time_limit_s": time_limit,
+               "n_iter": cfg.n_iter, "wall_s": wall, "log": str(log_path), "db": str(db_path),
+               "planners": {}}
+    for name, recs in extra.items():
+        d = np.array([r[0] for r in recs])
+        s = np.array([r[1] for r in recs])
+        summary["planners"][name] = {
+            "runs": len(recs), "goal_distance_median": float(np.median(d)),
+            "reached_fraction": float((d <= prob.goal_radius + 1e-6).mean()),
+            "tree_size_median": float(np.median(s))}
+    return summary
+
+
+def add_run_columns(log_path: Path, extra: dict[str, list[tuple[float, int]]]) -> None:
+    """Append EXTRA_COLUMNS to every run of every planner in an OMPL benchmark log."""
+    lines = Path(log_path).read_text().splitlines()
+    out, i, planner = [], 0, None
+    while i < len(lines):
+        line = lines[i]
+        out.append(line)
+        stripped = line.strip()
+        if planner is None:
+            for name in extra:  # section header: "ELAST", "control_RRT", ...
+                if stripped == name or stripped.endswith("_" + name):
+                    planner = name
+        if planner is not None and stripped.endswith("properties for each run"):
+            n = int(stripped.split()[0])
+            out[-1] = f"{n + len(EXTRA_COLUMNS)} properties for each run"
+            out.extend(lines[i + 1:i + 1 + n])
+            out.extend(EXTRA_COLUMNS)
+            i += n
+            runs_line = lines[i + 1]
+            out.append(runs_line)
+            n_runs = int(runs_line.split()[0])
+            recs = extra[planner]
+            for r in range(n_runs):
+                row = lines[i + 2 + r]
+                dist, size = recs[r] if r < len(recs) else (float("nan"), 0)
+                row = row.rstrip()
+                row = row if not row or row.endswith(";") else row + ";"
+                out.append(f"{row} {dist:.6g}; {size}; ")
+            i += 1 + n_runs
+            planner = None
+        i += 1
+    tmp = Path(log_path).with_suffix(".tmp")
+    tmp.write_text("\n".join(out) + "\n")
+    tmp.replace(log_path)
+
+
+def _statistics(log_path: Path, db_path: Path) -> None:
+    exe = shutil.which("ompl_benchmark_statistics") or str(
+        Path(sys.executable).with_name("ompl_benchmark_statistics"))
+    if db_path.exists():
+        db_path.unlink()
+    cmd = [exe, str(log_path), "-d", str(db_path)] if Path(exe).exists() else [
+        sys.executable, "-m", "ompl.ompl_benchmark_statistics", str(log_path), "-d", str(db_path)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"ompl_benchmark_statistics failed on {log_path}:\n{r.stderr[-2000:]}")

@@ -1,0 +1,260 @@
+"""MPC execution (METHOD.md section 5): encode -> plan -> act with the policy -> replan.
+
+``run_episode(env, model, goal_image, cfg)`` works on any environment with the gymnasium
+API (``reset() -> (obs, info)``, ``step(a) -> (obs, reward, terminated, truncated, info)``)
+whose observation is the (64, 64, 3) uint8 image and whose ``info`` has "success".
+
+Waypoint rule (a design decision). The plan is a latent path z_0 .. z_L (one model step
+per edge). Before every environment step the executor re-localises on the path: among the
+waypoints from the current index up to ``lookahead`` ahead it takes the one closest to the
+current latent, then targets the next one and applies pi(a | z_now, z_target). So it
+normally advances one waypoint per step (the path's edges are single steps), skips ahead
+when the system moved further than planned, and waits on a waypoint it has not reached.
+It replans every ``n_replan`` steps, when the path is exhausted (the target is the last
+waypoint and the system is within ``waypoint_tol`` of it, or it has targeted the last
+waypoint for ``n_replan`` steps), and never more than once a step.
+
+The episode ends on ``info["success"]``, ``terminated``, ``truncated`` or ``n_max`` steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from elast_ompl.planner.cfg import ElastCfg, env_defaults
+from elast_ompl.planner.result import PlanResult
+from elast_ompl.problem import PLANNER_NAMES, plan_with
+from elast_ompl.protocols import Calibration, LatentModel
+
+__all__ = ["MPCCfg", "EpisodeResult", "run_episode", "check_image"]
+
+log = logging.getLogger(__name__)
+
+IMAGE_SHAPE = (64, 64, 3)
+
+
+@dataclass(frozen=True)
+class MPCCfg:
+    """Configuration of the MPC executor.
+
+    Attributes:
+        n_replan: environment steps between replans (appendix A.1.2: 50 for BlockS,
+            Button, Drawer; 3 for Hammer; 25 otherwise). Too large: model errors
+            accumulate along a stale plan. Too small: planning time dominates, and a
+            plan's global route is thrown away before it pays off.
+        n_max: environment steps before the episode fails (appendix Table 6).
+        planner: ElastCfg of every query (its n_iter is also the stock planners'
+            propagation budget when ``time_limit`` is None).
+        time_limit: seconds per planning query, the same for every planner; None plans to
+            the iteration budget instead.
+        lookahead: waypoints ahead searched when re-localising on the path. Too large:
+            the executor may skip a detour that the path makes around an obstacle (a later
+            waypoint can be close in latent space yet far along the path). Too small: it
+            cannot catch up when the system moved further than planned.
+        waypoint_tol: latent distance at which the last waypoint counts as reached (None:
+            r_discard of the model). Too large: replans before the plan's end is reached.
+        seed: passed to ``env.reset``; each replan uses ``planner.seed + replan index``.
+        keep_observations: store every observation in the result (for a GIF).
+    """
+
+    n_replan: int = 25
+    n_max: int = 100
+    planner: ElastCfg = field(default_factory=ElastCfg)
+    time_limit: float | None = None
+    lookahead: int = 3
+    waypoint_tol: float | None = None
+    seed: int | None = 0
+    keep_observations: bool = True
+
+    def __post_init__(self) -> None:
+        if self.n_replan < 1 or self.n_max < 1 or self.lookahead < 1:
+            raise ValueError("n_replan, n_max and lookahead must be >= 1")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise ValueError("time_limit must be positive or None")
+
+    def replace(self, **changes) -> "MPCCfg":
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def for_env(cls, env: str, **overrides) -> "MPCCfg":
+        """Appendix defaults for a short environment name (n_iter, n_replan, n_max)."""
+        d = env_defaults(env)
+        planner = overrides.pop("planner", ElastCfg(n_iter=d.n_iter))
+        return cls(n_replan=d.n_replan, n_max=d.n_max, planner=planner, **overrides)
+
+
+@dataclass
+class EpisodeResult:
+    """One MPC episode.
+
+    Attributes:
+        success: ``info["success"]`` was reached.
+        steps: environment steps taken.
+        end_reason: "success", "terminated", "truncated" or "n_max".
+        planner: the planner name.
+        plans: every PlanResult, in order; ``plan_steps`` the step at which each was made.
+        planning_times: seconds per plan.
+        n_approximate: plans that did not reach the goal (logged as warnings).
+        actions: (steps, A) float32 applied actions.
+        latents: (steps + 1, D) float32 encoded observations.
+        observations: the observations (steps + 1 images) if kept, else empty.
+        infos: the info dict of every step.
+        messages: notable events (approximate plans, trivial plans).
+    """
+
+    success: bool
+    steps: int
+    end_reason: str
+    planner: str
+    plans: list[PlanResult] = field(default_factory=list)
+    plan_steps: list[int] = field(default_factory=list)
+    planning_times: list[float] = field(default_factory=list)
+    n_approximate: int = 0
+    actions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    latents: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    observations: list[np.ndarray] = field(default_factory=list, repr=False)
+    infos: list[dict] = field(default_factory=list, repr=False)
+    messages: list[str] = field(default_factory=list)
+
+    @property
+    def total_planning_time(self) -> float:
+        return float(sum(self.planning_times))
+
+
+def check_image(image: np.ndarray, name: str) -> np.ndarray:
+    """A (64, 64, 3) uint8 image, or a ValueError saying what was expected."""
+    if not isinstance(image, np.ndarray) or image.shape != IMAGE_SHAPE or image.dtype != np.uint8:
+        got = (f"shape {image.shape}, dtype {image.dtype}" if isinstance(image, np.ndarray)
+               else f"a {type(image).__name__}")
+        raise ValueError(f"{name} must be a (64, 64, 3) uint8 RGB image (as the environment "
+                         f"renders it), got {got}")
+    return image
+
+
+def _encode(model: LatentModel, image: np.ndarray, name: str) -> np.ndarray:
+    z = np.asarray(model.encode(check_image(image, name)[None]), np.float32)
+    if z.shape != (1, int(model.latent_dim)):
+        raise ValueError(f"model.encode returned shape {z.shape}, expected "
+                         f"(1, {model.latent_dim})")
+    if not np.isfinite(z).all():
+        raise FloatingPointError(f"model.encode returned NaN/inf for the {name}")
+    return z[0]
+
+
+def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = MPCCfg(),
+                planner: str = "elast", context_image: np.ndarray | None = None, *,
+                initial_observation: np.ndarray | None = None,
+                reset_options: dict | None = None) -> EpisodeResult:
+    """Run one MPC episode towards ``goal_image``.
+
+    Args:
+        env: a gymnasium-API environment (image observations, ``info["success"]``).
+        model: the LatentModel; bound to ``context_image`` here.
+        goal_image: (64, 64, 3) uint8.
+        cfg: MPCCfg.
+        planner: any of ``PLANNER_NAMES`` ("elast", "rrt", "est", "kpiece1"): every planner
+            plans the same problem, under the same time limit or iteration budget.
+        context_image: (64, 64, 3) uint8 for context environments, else None.
+        initial_observation: when given, the environment is assumed reset already and is
+            not reset again; otherwise ``env.reset(seed=cfg.seed, options=reset_options)``.
+
+    Raises:
+        ValueError: wrong image shape or dtype, unknown planner.
+        FloatingPointError: the model returned NaN/inf (ModelOutputError from the planner).
+    """
+    if planner.lower() not in PLANNER_NAMES:
+        raise ValueError(f"unknown planner {planner!r}; choose one of {PLANNER_NAMES}")
+    check_image(goal_image, "goal_image")
+    if context_image is not None:
+        check_image(context_image, "context_image")
+    model = model.bind_context(context_image)
+    cal = Calibration.from_any(model.calibration)
+    tol = cfg.waypoint_tol if cfg.waypoint_tol is not None else cal.r_discard
+    low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
+    z_goal = _encode(model, goal_image, "goal_image")
+
+    if initial_observation is None:
+        obs, info = env.reset(seed=cfg.seed, options=reset_options)
+    else:
+        obs, info = initial_observation, {}
+    res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
+                        planner=planner.lower())
+    observations = [obs] if cfg.keep_observations else []
+    latents, actions, infos = [_encode(model, obs, "observation")], [], []
+    path: np.ndarray | None = None
+    idx = 0  # waypoint the system is at on the current path
+    since_plan = 0
+    on_last = 0  # steps spent targeting the last waypoint
+    end_reason = "success" if res.success else ""
+    while not end_reason:
+        if res.steps >= cfg.n_max:
+            end_reason = "n_max"
+            break
+        z_now = latents[-1]
+        if path is not None:
+            # re-localise: the closest waypoint from idx up to lookahead ahead
+            hi_i = min(idx + cfg.lookahead, len(path) - 1)
+            window = path[idx: hi_i + 1]
+            idx += int(np.argmin(np.linalg.norm(window - z_now, axis=1)))
+            at_end = idx >= len(path) - 1 or (
+                idx + 1 == len(path) - 1
+                and (np.linalg.norm(path[-1] - z_now) <= tol or on_last >= cfg.n_replan))
+        if path is None or since_plan >= cfg.n_replan or at_end:
+            plan = _plan(model, z_now, z_goal, cfg, planner, len(res.plans), res)
+            res.plans.append(plan)
+            res.plan_steps.append(res.steps)
+            res.planning_times.append(plan.time_s)
+            path, idx, since_plan, on_last = plan.latents, 0, 0, 0
+            if len(path) == 1:  # trivial plan: already at the goal latent; hold still
+                path = np.vstack([path, path])
+        target = min(idx + 1, len(path) - 1)
+        on_last = on_last + 1 if target == len(path) - 1 else 0
+        a = np.asarray(model.propose_action(z_now[None], path[target][None]), np.float32)
+        if a.shape != (1, low.shape[0]) or not np.isfinite(a).all():
+            raise FloatingPointError(f"model.propose_action returned {a} (shape {a.shape})")
+        a = np.clip(a[0], low, high)
+        obs, _, terminated, truncated, info = env.step(a)
+        res.steps += 1
+        since_plan += 1
+        actions.append(a)
+        infos.append(info)
+        latents.append(_encode(model, obs, "observation"))
+        if cfg.keep_observations:
+            observations.append(obs)
+        if info.get("success", False):
+            end_reason = "success"
+        elif terminated:
+            end_reason = "terminated"
+        elif truncated:
+            end_reason = "truncated"
+    res.success = end_reason == "success"
+    res.end_reason = end_reason
+    res.actions = np.asarray(actions, np.float32).reshape(len(actions), low.shape[0])
+    res.latents = np.asarray(latents, np.float32)
+    res.observations, res.infos = observations, infos
+    log.info("episode with %s: %s after %d steps, %d plans (%.3f s planning)", res.planner,
+             end_reason, res.steps, len(res.plans), res.total_planning_time)
+    return res
+
+
+def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg,
+          planner: str, k: int, res: EpisodeResult) -> PlanResult:
+    pcfg = cfg.planner.replace(seed=cfg.planner.seed + k)
+    t0 = time.perf_counter()
+    plan = plan_with(planner, model, z_now, z_goal, pcfg, time_limit=cfg.time_limit)
+    if plan.time_s == 0.0:
+        plan = dataclasses.replace(plan, time_s=time.perf_counter() - t0)
+    if plan.trivial:
+        res.messages.append(f"step {res.steps}: {plan.message}")
+    elif not plan.exact:
+        res.n_approximate += 1
+        msg = (f"step {res.steps}: plan {k} is {plan.status.value}: {plan.message or 'goal not reached'}"
+               "; following it towards the closest reachable latent")
+        res.messages.append(msg)
+        log.warning("%s", msg)
+    return plan

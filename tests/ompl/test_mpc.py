@@ -1,0 +1,92 @@
+"""MPC on the fake environment (no simulator)."""
+
+import logging
+
+import numpy as np
+import pytest
+
+from elast_ompl.mpc import MPCCfg, run_episode
+from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.transitions import ModelOutputError
+from elast_ompl.testing import FakeLatentModel, PointMassEnv
+
+
+def wall_crossed(env_positions, world) -> bool:
+    p = np.asarray(env_positions)
+    return bool(world.crosses_wall(p[:-1], p[1:]).any())
+
+
+@pytest.mark.parametrize("planner", ["elast", "rrt"])
+def test_reaches_the_goal_around_the_wall(fake, planner):
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6), max_steps=300)
+    cfg = MPCCfg(n_replan=25, n_max=120, planner=ElastCfg(n_iter=8000))
+    res = run_episode(env, fake, env.goal_image(), cfg, planner=planner)
+    assert res.success and res.end_reason == "success", res.messages
+    pos = np.array([env.start] + [i["pos"] for i in res.infos])
+    assert pos[:, 1].max() > fake.world.wall_top  # went over the wall's end
+    assert not wall_crossed(pos, fake.world)
+    assert res.steps == len(res.actions) == len(res.infos) and len(res.observations) == res.steps + 1
+    assert res.latents.shape == (res.steps + 1, 16)
+    assert len(res.plans) == len(res.planning_times) >= 1 and res.plan_steps[0] == 0
+    if planner == "elast":
+        assert res.steps < 40  # the plan is near-shortest (about 22 steps)
+
+
+def test_replans_every_n_replan_steps(fake):
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6))
+    res = run_episode(env, fake, env.goal_image(),
+                      MPCCfg(n_replan=5, n_max=60, planner=ElastCfg(n_iter=8000)))
+    assert res.success
+    assert all(b - a <= 5 for a, b in zip(res.plan_steps, res.plan_steps[1:]))
+    assert len(res.plans) >= res.steps // 5
+
+
+def test_start_at_the_goal(fake):
+    env = PointMassEnv(start=(0.3, 0.3), goal=(0.3, 0.3))
+    res = run_episode(env, fake, env.goal_image(), MPCCfg(n_max=10))
+    assert res.success and res.steps == 0 and res.end_reason == "success"
+
+
+def test_unreachable_goal_is_reported(fake, caplog):
+    # inside the wall: at least 0.05 from any free position
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(0.0, -0.5), success_radius=0.03, max_steps=500)
+    with caplog.at_level(logging.WARNING, logger="elast_ompl.mpc"):
+        res = run_episode(env, fake, env.goal_image(),
+                          MPCCfg(n_replan=10, n_max=25, planner=ElastCfg(n_iter=1500)))
+    assert not res.success and res.end_reason == "n_max" and res.steps == 25
+    assert res.n_approximate == len(res.plans) >= 1
+    assert any("approximate" in m for m in res.messages)
+    assert any("approximate" in r.getMessage() for r in caplog.records)
+
+
+def test_bad_images_are_refused(fake):
+    env = PointMassEnv()
+    good = env.goal_image()
+    with pytest.raises(ValueError, match=r"\(64, 64, 3\) uint8"):
+        run_episode(env, fake, good.astype(np.float32))
+    with pytest.raises(ValueError, match=r"got shape \(32, 32, 3\)"):
+        run_episode(env, fake, good[:32, :32])
+    with pytest.raises(ValueError, match="context"):
+        run_episode(env, fake, good, context_image=good)  # the fake takes no context
+    with pytest.raises(ValueError, match="unknown planner"):
+        run_episode(env, fake, good, planner="prm")
+
+    class BadEnv(PointMassEnv):
+        def reset(self, **kw):
+            obs, info = super().reset(**kw)
+            return obs[..., :1], info
+
+    with pytest.raises(ValueError, match="observation"):
+        run_episode(BadEnv(), fake, good)
+
+
+def test_nan_model_raises_clearly():
+    model = FakeLatentModel(nan_after=100, n_calibration=2000)
+    env = PointMassEnv()
+    with pytest.raises(ModelOutputError, match="NaN"):
+        run_episode(env, model, env.goal_image(), MPCCfg(planner=ElastCfg(n_iter=2000)))
+
+
+def test_for_env_defaults():
+    cfg = MPCCfg.for_env("Hammer")
+    assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (3, 75, 500)

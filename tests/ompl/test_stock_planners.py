@@ -1,0 +1,57 @@
+"""OMPL's stock control planners on the same latent problem, with the same rejection."""
+
+import numpy as np
+import pytest
+from ompl import control as oc
+
+from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.result import PlanStatus
+from elast_ompl.problem import PLANNER_NAMES, build_problem, make_planner, plan_with
+
+
+@pytest.mark.parametrize("name", ["rrt", "est", "kpiece1"])
+def test_stock_planner_goes_around_the_wall(fake, query, name):
+    res = plan_with(name, fake, *query, ElastCfg(n_iter=20000), time_limit=10.0)
+    assert res.exact, res.summary()
+    assert res.planner == name and res.n_iter_done > 0 and res.n_nodes > 1
+    assert fake.wall_crossings(res.latents) == 0
+    assert res.goal_distance <= 1.5 * fake.calibration.d_avg + 1e-6  # the goal threshold
+    assert np.all(res.edge_kinds == 1) and np.all(res.replay_error < 1e-5)
+    # every propagated state passed the same rejection ELAST applies
+    thr = fake.calibration.log_density_thresholds[2]
+    assert np.all(fake.log_density(res.latents[:-1], res.latents[1:]) >= thr)
+
+
+def test_without_rejection_rrt_is_free_to_cross(fake, query):
+    """The wall is enforced by the propagator's rejection alone: turning it off lets RRT
+    through (a crossing is then overwhelmingly likely within a few seeds)."""
+    crossed = 0
+    for _ in range(3):
+        res = plan_with("rrt", fake, *query, ElastCfg(n_iter=20000, use_rejection=False),
+                        time_limit=5.0)
+        crossed += fake.wall_crossings(res.latents)
+    assert crossed > 0
+
+
+def test_iteration_budget_is_respected(fake, query):
+    res = plan_with("est", fake, query[0], fake.embed(np.array([[1.6, 0.0]]))[0],
+                    ElastCfg(n_iter=300))
+    assert res.n_iter_done == 300 and res.status is PlanStatus.APPROXIMATE
+
+
+def test_make_planner_names(fake, query):
+    with build_problem(fake, *query) as prob:
+        for name in PLANNER_NAMES:
+            p = make_planner(name, prob.si, fake)
+            assert p.getName().lower() == name
+            del p
+        assert isinstance(make_planner("RRT", prob.si), oc.RRT)
+        with pytest.raises(ValueError, match="unknown planner"):
+            make_planner("sst", prob.si)
+        with pytest.raises(ValueError, match="needs the model"):
+            make_planner("elast", prob.si)
+
+
+def test_start_equal_to_goal_for_a_stock_planner(fake, query):
+    res = plan_with("kpiece1", fake, query[0], query[0])
+    assert res.exact and res.trivial and res.actions.shape == (0, 2)

@@ -1,0 +1,38 @@
+import pytest
+
+from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults
+
+
+def test_table3_defaults():
+    cfg = ElastCfg()
+    assert (cfg.p_uniform, cfg.p_sparse, cfg.p_goal) == (0.2, 0.78, 0.02)
+    assert (cfg.r_neigh_scale, cfg.r_discard_scale) == (1.5, 0.5)
+    expect = {"BlockS": (10000, 50), "Drawer": (10000, 50), "Button": (7500, 50),
+              "Reach": (7500, 25), "Hammer": (500, 3), "BlockAsym": (5000, 25),
+              "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
+              "Cable": (5000, 25), "CableParam": (5000, 25)}
+    assert set(PLANNER_DEFAULTS) == set(expect)
+    for env, (n_iter, n_replan) in expect.items():
+        d = env_defaults(env)
+        assert (d.n_iter, d.n_replan) == (n_iter, n_replan)
+    assert ElastCfg.for_env("Hammer", seed=3).n_iter == 500
+    assert env_defaults("Reach").n_max == 150
+
+
+def test_unknown_env_lists_the_known_ones():
+    with pytest.raises(KeyError, match="BlockS"):
+        env_defaults("Blocks")
+
+
+@pytest.mark.parametrize("bad", [dict(tau_t=4), dict(tau_e=90), dict(p_goal=0.5),
+                                 dict(batch_size=0), dict(n_iter=-1), dict(goal_radius=0.0),
+                                 dict(r_discard_scale=2.0), dict(index_dims=7)])
+def test_invalid_values_are_refused(bad):
+    with pytest.raises(ValueError, match="invalid ElastCfg"):
+        ElastCfg(**bad)
+
+
+def test_replace_validates_again():
+    assert ElastCfg().replace(n_iter=10).n_iter == 10
+    with pytest.raises(ValueError):
+        ElastCfg().replace(p_uniform=0.9)
