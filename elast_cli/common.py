@@ -8,10 +8,19 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["MODELS_DIR", "default_model_path", "load_model", "write_json", "setup_logging"]
+__all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model", "write_json", "setup_logging"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
 MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))
+
+
+def resolve_env(name: str) -> str:
+    """Full env id for a short name or id; unknown names exit with the known ones listed."""
+    import envs
+    try:
+        return envs.resolve_env_id(name)
+    except (KeyError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 def short_name(env_id: str) -> str:

@@ -37,6 +37,12 @@ class DiagnoseResult:
     wall_shortcut_pairs: int
     same_side_rejection: float
     same_side_pairs: int
+    #: the same test for pairs within 3 r_neigh: a stress test of psi where the latent
+    #: alone no longer separates the two sides of a wall
+    wall_shortcut_rejection_3r: float
+    wall_shortcut_pairs_3r: int
+    same_side_rejection_3r: float
+    same_side_pairs_3r: int
     latent_geodesic_spearman: float
     near_pairs: int
     d_avg: float
@@ -142,33 +148,10 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     fin = np.isfinite(lg) & np.isfinite(geo)
     graph_sp = float(spearmanr(lg[fin], geo[fin]).statistic) if fin.sum() > 10 else float("nan")
 
-    # wall shortcuts: every pair of held-out states whose latents lie within r_neigh (the
-    # edges the planner could take) and whose true geodesic is much longer than the straight
-    # line (a wall lies between them), against same-side pairs at matched distances
-    nn_r = NearestNeighbors(radius=cal.r_neigh).fit(zf)
-    nb = nn_r.radius_neighbors(zf, return_distance=False)
-    i = np.repeat(np.arange(len(zf)), [len(x) for x in nb])
-    j = np.concatenate(nb) if len(nb) else np.zeros(0, int)
-    keep = i < j
-    i, j = i[keep], j[keep]
-    if len(i) > 100_000:
-        sub = rng.choice(len(i), 100_000, replace=False)
-        i, j = i[sub], j[sub]
-    eu = np.linalg.norm(pf[i] - pf[j], axis=1)
-    geo = env.unwrapped.geodesic_distances(pf[i], pf[j], context=ctx0)
-    geo_back = env.unwrapped.geodesic_distances(pf[j], pf[i], context=ctx0)
-    geo = np.minimum(geo, geo_back)  # directed envs (BlockAsym): either way round
-    wall = (geo > 1.5 * eu + 0.3) | ~np.isfinite(geo)
-    same = np.abs(geo - eu) < 0.05 * eu + 0.05
-    rej = (m0.log_density(zf[i], zf[j]) < thr) & (m0.log_density(zf[j], zf[i]) < thr)
-    wall_rej = float(rej[wall].mean()) if wall.any() else float("nan")
-    if wall.any():
-        lo, hi = np.quantile(eu[wall], [0.05, 0.95])
-        matched = same & (eu >= lo) & (eu <= hi)
-    else:
-        matched = same
-    same_rej = float(rej[matched].mean()) if matched.any() else float("nan")
-    n_same = int(matched.sum())
+    wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
+        m0, env, zf, pf, ctx0, cal.r_neigh, thr, rng)
+    wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
+        m0, env, zf, pf, ctx0, 3 * cal.r_neigh, thr, rng)
 
     # latent distance against the true geodesic (for reference beside the position figure)
     gi, gj = rng.integers(0, len(pf), (2, 3000))
@@ -183,6 +166,37 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         latent_position_spearman=lat_sp, graph_geodesic_spearman=graph_sp,
         graph_pairs=int(fin.sum()), dynamics_rel_error=dyn_rel, density_auc=auc,
         false_rejection=false_rej, wall_shortcut_rejection=wall_rej,
-        wall_shortcut_pairs=int(wall.sum()), same_side_rejection=same_rej,
-        same_side_pairs=n_same, latent_geodesic_spearman=lat_geo,
-        near_pairs=int(len(i)), d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))
+        wall_shortcut_pairs=n_wall, same_side_rejection=same_rej,
+        same_side_pairs=n_same, wall_shortcut_rejection_3r=wall_rej3,
+        wall_shortcut_pairs_3r=n_wall3, same_side_rejection_3r=same_rej3,
+        same_side_pairs_3r=n_same3, latent_geodesic_spearman=lat_geo,
+        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))
+
+
+def _shortcuts(model, env, zf, pf, ctx, radius, thr, rng, max_pairs=100_000):
+    """Pairs of held-out states whose latents lie within ``radius`` (edges the planner could
+    take) and whose true geodesic is much longer than the straight line (a wall lies
+    between them): the fraction psi rejects, against same-side pairs (geodesic = straight
+    line) at matched straight-line distances. Returns (wall rejection, wall pairs,
+    same-side rejection, same-side pairs, near pairs)."""
+    nb = NearestNeighbors(radius=radius).fit(zf).radius_neighbors(zf, return_distance=False)
+    i = np.repeat(np.arange(len(zf)), [len(x) for x in nb])
+    j = np.concatenate(nb) if len(nb) else np.zeros(0, int)
+    keep = i < j
+    i, j = i[keep], j[keep]
+    if len(i) > max_pairs:
+        sub = rng.choice(len(i), max_pairs, replace=False)
+        i, j = i[sub], j[sub]
+    eu = np.linalg.norm(pf[i] - pf[j], axis=1)
+    geo = np.minimum(env.unwrapped.geodesic_distances(pf[i], pf[j], context=ctx),
+                     env.unwrapped.geodesic_distances(pf[j], pf[i], context=ctx))
+    wall = (geo > 1.5 * eu + 0.3) | ~np.isfinite(geo)
+    same = np.abs(geo - eu) < 0.05 * eu + 0.05
+    rej = (model.log_density(zf[i], zf[j]) < thr) & (model.log_density(zf[j], zf[i]) < thr)
+    wall_rej = float(rej[wall].mean()) if wall.any() else float("nan")
+    matched = same
+    if wall.any():
+        lo, hi = np.quantile(eu[wall], [0.05, 0.95])
+        matched = same & (eu >= lo) & (eu <= hi)
+    same_rej = float(rej[matched].mean()) if matched.any() else float("nan")
+    return wall_rej, int(wall.sum()), same_rej, int(matched.sum()), int(len(i))

@@ -11,22 +11,14 @@ import json
 import sys
 import time
 
-from elast_cli.common import load_model, setup_logging, write_json
+from elast_cli.common import load_model, resolve_env, setup_logging, write_json
 
 __all__ = ["main"]
 
 
-def _env_id(name: str) -> str:
-    import envs
-    try:
-        return envs.resolve_env_id(name)
-    except (KeyError, ValueError) as e:
-        raise SystemExit(f"error: {e}") from None
-
-
 def cmd_collect(args) -> None:
     import envs
-    env_id = _env_id(args.env)
+    env_id = resolve_env(args.env)
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
                      progress=not args.quiet, overwrite=args.overwrite)
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
@@ -35,7 +27,7 @@ def cmd_collect(args) -> None:
 def cmd_train(args) -> None:
     import envs
     from training import as_training_data, profile, train
-    env_id = _env_id(args.env)
+    env_id = resolve_env(args.env)
     try:
         ds = envs.load_dataset(args.data, env_id)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
@@ -55,7 +47,7 @@ def cmd_diagnose(args) -> None:
 
     import envs
     from elast_cli.diagnose import diagnose
-    env_id = _env_id(args.env)
+    env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     with tempfile.TemporaryDirectory() as tmp:
         envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -13,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from elast_cli.common import load_model, short_name, write_json
+from elast_cli.common import load_model, resolve_env, short_name, write_json
 
 __all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
 
@@ -69,7 +67,7 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
 # --- elast plan -------------------------------------------------------------------
 def cmd_plan(args) -> None:
     import envs
-    env_id = envs.resolve_env_id(args.env)
+    env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planner = _planner(args.planner)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True)
@@ -141,8 +139,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
 
 
 def cmd_evaluate(args) -> None:
-    import envs
-    env_id = envs.resolve_env_id(args.env)
+    env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     res = evaluate(env_id, model, _planner(args.planner), args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
@@ -160,7 +157,7 @@ def cmd_evaluate(args) -> None:
 def cmd_benchmark(args) -> None:
     import envs
     from elast_cli.ompl_bench import run_benchmark
-    env_id = envs.resolve_env_id(args.env)
+    env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planners = [_planner(p) for p in args.planners.split(",") if p]
     env = envs.make(env_id)
@@ -220,5 +217,3 @@ def add_parsers(sub) -> None:
     b.add_argument("--out", required=True)
     b.set_defaults(func=cmd_benchmark)
 
-
-_ = (shutil, subprocess)

@@ -10,7 +10,7 @@ Quick start (the shipped analytic fake model: a point mass with a wall)::
     z_start, z_goal = model.embed(np.array([[-0.6, -0.6], [0.6, -0.6]]))
 
     result = plan(model, z_start, z_goal, ElastCfg(n_iter=5000))   # pure numpy
-    print(result.summary())          # elast: exact, 20 states, cost 2.5, ...
+    print(result.summary())          # elast: exact, 21 states, cost 2.481, ...
     result.latents, result.actions, result.edge_kinds             # (L, D), (L-1, A), (L-1,)
 
     # the same query through OMPL, beside the stock planners (same goal, same rejection)
@@ -71,6 +71,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
+    # ruff: noqa: F401
     from elast_ompl.mpc import EpisodeResult, MPCCfg, run_episode
     from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults
     from elast_ompl.planner.elast import ELAST
@@ -78,6 +79,12 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
     from elast_ompl.planner.search import ElastSearch, plan
     from elast_ompl.planner.transitions import ModelOutputError
     from elast_ompl.planner.tree import EdgeKind, TreeSnapshot
-    from elast_ompl.problem import (PLANNER_NAMES, LatentProblem, build_problem,
-                                    make_planner, plan_with, quiet_ompl)
+    from elast_ompl.problem import (
+        PLANNER_NAMES,
+        LatentProblem,
+        build_problem,
+        make_planner,
+        plan_with,
+        quiet_ompl,
+    )
     from elast_ompl.protocols import Calibration, LatentModel

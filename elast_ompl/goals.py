@@ -16,7 +16,7 @@ from ompl import base as ob
 
 from elast_ompl.spaces import read_state, write_state
 
-__all__ = ["make_goal", "goal_latent"]
+__all__ = ["goal_latent", "make_goal"]
 
 
 def make_goal(si: ob.SpaceInformation, z_goal: np.ndarray, radius: float) -> ob.GoalState:

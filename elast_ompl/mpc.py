@@ -31,7 +31,7 @@ from elast_ompl.planner.result import PlanResult
 from elast_ompl.problem import PLANNER_NAMES, plan_with
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["MPCCfg", "EpisodeResult", "run_episode", "check_image"]
+__all__ = ["EpisodeResult", "MPCCfg", "check_image", "run_episode"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,10 @@ class MPCCfg:
             the executor may skip a detour that the path makes around an obstacle (a later
             waypoint can be close in latent space yet far along the path). Too small: it
             cannot catch up when the system moved further than planned.
+        stall_steps: replan when the executor has targeted the same intermediate waypoint
+            for this many steps without reaching it (the path is not executable there, e.g.
+            a policy edge that clips a wall corner). Too small: replans on every slow
+            step; too large: steps are wasted pushing into an obstacle until n_replan.
         waypoint_tol: latent distance at which the last waypoint counts as reached (None:
             r_discard of the model). Too large: replans before the plan's end is reached.
         seed: passed to ``env.reset``; each replan uses ``planner.seed + replan index``.
@@ -67,21 +71,22 @@ class MPCCfg:
     planner: ElastCfg = field(default_factory=ElastCfg)
     time_limit: float | None = None
     lookahead: int = 3
+    stall_steps: int = 4
     waypoint_tol: float | None = None
     seed: int | None = 0
     keep_observations: bool = True
 
     def __post_init__(self) -> None:
-        if self.n_replan < 1 or self.n_max < 1 or self.lookahead < 1:
-            raise ValueError("n_replan, n_max and lookahead must be >= 1")
+        if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps) < 1:
+            raise ValueError("n_replan, n_max, lookahead and stall_steps must be >= 1")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError("time_limit must be positive or None")
 
-    def replace(self, **changes) -> "MPCCfg":
+    def replace(self, **changes) -> MPCCfg:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def for_env(cls, env: str, **overrides) -> "MPCCfg":
+    def for_env(cls, env: str, **overrides) -> MPCCfg:
         """Appendix defaults for a short environment name (n_iter, n_replan, n_max)."""
         d = env_defaults(env)
         planner = overrides.pop("planner", ElastCfg(n_iter=d.n_iter))
@@ -100,6 +105,7 @@ class EpisodeResult:
         plans: every PlanResult, in order; ``plan_steps`` the step at which each was made.
         planning_times: seconds per plan.
         n_approximate: plans that did not reach the goal (logged as warnings).
+        n_stalls: replans forced because a waypoint was not reached (``stall_steps``).
         actions: (steps, A) float32 applied actions.
         latents: (steps + 1, D) float32 encoded observations.
         observations: the observations (steps + 1 images) if kept, else empty.
@@ -115,6 +121,7 @@ class EpisodeResult:
     plan_steps: list[int] = field(default_factory=list)
     planning_times: list[float] = field(default_factory=list)
     n_approximate: int = 0
+    n_stalls: int = 0
     actions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     latents: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     observations: list[np.ndarray] = field(default_factory=list, repr=False)
@@ -190,6 +197,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     idx = 0  # waypoint the system is at on the current path
     since_plan = 0
     on_last = 0  # steps spent targeting the last waypoint
+    on_target, last_target = 0, -1  # steps spent on the same (not last) waypoint
     end_reason = "success" if res.success else ""
     while not end_reason:
         if res.steps >= cfg.n_max:
@@ -204,16 +212,27 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
             at_end = idx >= len(path) - 1 or (
                 idx + 1 == len(path) - 1
                 and (np.linalg.norm(path[-1] - z_now) <= tol or on_last >= cfg.n_replan))
-        if path is None or since_plan >= cfg.n_replan or at_end:
+        stalled = on_target >= cfg.stall_steps
+        if stalled:
+            res.messages.append(f"step {res.steps}: stalled {on_target} steps before waypoint "
+                                f"{last_target} of {len(path) - 1}; replanning")
+            res.n_stalls += 1
+        if path is None or since_plan >= cfg.n_replan or at_end or stalled:
             plan = _plan(model, z_now, z_goal, cfg, planner, len(res.plans), res)
             res.plans.append(plan)
             res.plan_steps.append(res.steps)
             res.planning_times.append(plan.time_s)
             path, idx, since_plan, on_last = plan.latents, 0, 0, 0
+            on_target, last_target = 0, -1
             if len(path) == 1:  # trivial plan: already at the goal latent; hold still
                 path = np.vstack([path, path])
         target = min(idx + 1, len(path) - 1)
         on_last = on_last + 1 if target == len(path) - 1 else 0
+        if target == len(path) - 1:
+            on_target = 0
+        else:
+            on_target = on_target + 1 if target == last_target else 1
+        last_target = target
         a = np.asarray(model.propose_action(z_now[None], path[target][None]), np.float32)
         if a.shape != (1, low.shape[0]) or not np.isfinite(a).all():
             raise FloatingPointError(f"model.propose_action returned {a} (shape {a.shape})")

@@ -27,6 +27,7 @@ import gc
 import logging
 import time
 import weakref
+from typing import Self
 
 import numpy as np
 from ompl import base as ob
@@ -40,12 +41,17 @@ from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.search import SAME_STATE_ATOL, _as_latent
 from elast_ompl.propagator import LatentPropagator
 from elast_ompl.protocols import Calibration, LatentModel
-from elast_ompl.spaces import (make_control_space, make_state_space, new_state,
-                               path_to_arrays)
+from elast_ompl.spaces import make_control_space, make_state_space, new_state, path_to_arrays
 from elast_ompl.validity import bounds_checker
 
-__all__ = ["LatentProblem", "build_problem", "make_planner", "plan_with", "PLANNER_NAMES",
-           "quiet_ompl"]
+__all__ = [
+    "PLANNER_NAMES",
+    "LatentProblem",
+    "build_problem",
+    "make_planner",
+    "plan_with",
+    "quiet_ompl",
+]
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +61,7 @@ _STOCK = {"rrt": oc.RRT, "est": oc.EST, "kpiece1": oc.KPIECE1}
 # if every propagation were rejected before the budget is spent.
 DEFAULT_MAX_TIME_S = 60.0
 
-_open_problems: "weakref.WeakSet[LatentProblem]" = weakref.WeakSet()
+_open_problems: weakref.WeakSet[LatentProblem] = weakref.WeakSet()
 
 
 def quiet_ompl(level: str = "warn") -> None:
@@ -66,7 +72,7 @@ def quiet_ompl(level: str = "warn") -> None:
 
 
 def make_planner(name: str, si: oc.SpaceInformation, model: LatentModel | None = None,
-                 cfg: ElastCfg = ElastCfg()) -> ob.Planner:
+                 cfg: ElastCfg | None = None) -> ob.Planner:
     """A planner for the latent problem: "elast" (needs ``model``), "rrt", "est", "kpiece1".
 
     The stock planners run with OMPL's defaults (RRT goal bias 0.05; KPIECE1 on the state
@@ -91,8 +97,8 @@ class LatentProblem:
     Args:
         model: a LatentModel bound to its context.
         z_start, z_goal: (D,) latents.
-        cfg: ElastCfg: thresholds and ablation switches for the propagator too; its
-            goal_radius (None: r_neigh) becomes the goal threshold.
+        cfg: ElastCfg (None: the defaults): thresholds and ablation switches for the
+            propagator too; its goal_radius (None: r_neigh) becomes the goal threshold.
 
     Attributes:
         ss, si, space, cspace, goal: the OMPL objects (None once closed).
@@ -101,7 +107,8 @@ class LatentProblem:
     """
 
     def __init__(self, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-                 cfg: ElastCfg = ElastCfg()):
+                 cfg: ElastCfg | None = None):
+        cfg = cfg if cfg is not None else ElastCfg()
         self.model, self.cfg = model, cfg
         cal = Calibration.from_any(model.calibration)
         self.dim, self.action_dim = int(model.latent_dim), int(model.action_dim)
@@ -126,7 +133,7 @@ class LatentProblem:
         _open_problems.add(self)
 
     # --- lifetime -----------------------------------------------------------------------
-    def __enter__(self) -> "LatentProblem":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -238,7 +245,7 @@ class LatentProblem:
 
 
 def build_problem(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-                  cfg: ElastCfg = ElastCfg(), planner: str | None = None) -> LatentProblem:
+                  cfg: ElastCfg | None = None, planner: str | None = None) -> LatentProblem:
     """Build the latent ``oc.SimpleSetup`` for one query (see ``LatentProblem``)."""
     prob = LatentProblem(model, z_start, z_goal, cfg)
     if planner is not None:
@@ -247,7 +254,7 @@ def build_problem(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
 
 
 def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-              cfg: ElastCfg = ElastCfg(), time_limit: float | None = None,
+              cfg: ElastCfg | None = None, time_limit: float | None = None,
               iteration_budget: int | None = None, quiet: bool = True) -> PlanResult:
     """Plan one query with any planner in ``PLANNER_NAMES`` on the same problem.
 
@@ -260,6 +267,7 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
     Args:
         quiet: lower OMPL's console output to warnings (a global OMPL setting).
     """
+    cfg = cfg if cfg is not None else ElastCfg()
     if quiet:
         quiet_ompl("warn")
     z_start = _as_latent("z_start", z_start, int(model.latent_dim))

@@ -7,11 +7,18 @@ outside the latent bounds) is written as a state outside the bounds; the validit
 (``validity.bounds_checker``: ``satisfiesBounds``) then rejects it, so every stock planner
 respects exactly the rejection ELAST applies (MEASURED.md: tested on a 2-D wall).
 
-Cost of one call (measured on the 2-core dev machine, see ``LatentPropagator`` and the
-report): about 8 us of Python and conversion overhead on top of the model's own B=1 calls.
+Cost of one call, measured through ``si.propagate`` on the 2-core dev machine (one BLAS
+thread, busy machine): 9-12 us of Python, conversion and checking on top of the model's own
+B = 1 calls (``predict``, then ``log_density`` when the successor is in bounds and passes
+the variance test). With ELAST-size random-weight MLPs (``testing.RandomMLPModel``, whose
+B = 1 predict + log_density take about 31 us) one call costs about 40 us, so RRT / EST /
+KPIECE1 reach about 17k / 23k / 23k propagations a second, against about 95k candidate
+expansions a second for ELAST's batched loop on the same model.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from ompl import base as ob
@@ -34,7 +41,8 @@ class LatentPropagator:
     outlives the interpreter, see ``spaces``).
 
     Args:
-        model: the LatentModel; cfg: supplies tau_t, tau_e, use_rejection, single_model.
+        model: the LatentModel; cfg: supplies tau_t, tau_e, use_rejection, single_model
+            (None: the defaults).
 
     Attributes:
         n_calls: propagations made (one per model step), the stock planners' iteration
@@ -42,8 +50,8 @@ class LatentPropagator:
         n_rejected: propagations rejected (written out of bounds).
     """
 
-    def __init__(self, model: LatentModel, cfg: ElastCfg = ElastCfg()):
-        self.checker = TransitionChecker(model, cfg)
+    def __init__(self, model: LatentModel, cfg: ElastCfg | None = None):
+        self.checker = TransitionChecker(model, cfg if cfg is not None else ElastCfg())
         ck = self.checker
         self.model = model
         self.dim, self.action_dim = ck.dim, ck.action_dim
@@ -77,7 +85,7 @@ class LatentPropagator:
                 if float(np.einsum("mbd,mbd->", dev, dev)) * self._inv_md > ck.variance_thr:
                     return mean, False
             dens = float(self.model.log_density(z, mean)[0])
-            if dens != dens:
+            if math.isnan(dens):
                 raise ModelOutputError("model.log_density returned NaN for finite inputs")
             if dens < ck.density_thr:
                 return mean, False
@@ -90,7 +98,7 @@ class LatentPropagator:
         z[0] = start[0:d]
         a[0] = [control[j] for j in self._arange_a]
         valid = True
-        for _ in range(max(1, int(round(duration)))):  # duration is in model steps (step 1)
+        for _ in range(max(1, round(duration))):  # duration is in model steps (step 1)
             self.n_calls += 1
             nxt, valid = self.step(z, a)
             if not valid:

@@ -60,7 +60,7 @@ class Calibration:
         return _lookup(self.variance_thresholds, tau_e, "tau_e")
 
     @classmethod
-    def from_any(cls, obj: object) -> "Calibration":
+    def from_any(cls, obj: object) -> Calibration:
         """Build from any object with the same attributes (training's own calibration
         record satisfies this without importing elast_ompl)."""
         if isinstance(obj, cls):
@@ -122,7 +122,7 @@ class LatentModel(Protocol):
         """z, z_next: (B, D) float32 -> (B, A) float32: the policy's action for that step."""
         ...
 
-    def bind_context(self, context_image: np.ndarray | None) -> "LatentModel":
+    def bind_context(self, context_image: np.ndarray | None) -> LatentModel:
         """Return the model conditioned on one context image ((H, W, 3) uint8), or itself
         when the environment has no context (then ``context_image`` must be None)."""
         ...

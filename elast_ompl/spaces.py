@@ -26,8 +26,16 @@ from ompl import control as oc
 
 from elast_ompl.protocols import Calibration
 
-__all__ = ["make_state_space", "make_control_space", "make_space_information", "read_state",
-           "write_state", "new_state", "path_to_arrays", "arrays_to_path"]
+__all__ = [
+    "arrays_to_path",
+    "make_control_space",
+    "make_space_information",
+    "make_state_space",
+    "new_state",
+    "path_to_arrays",
+    "read_state",
+    "write_state",
+]
 
 
 def _bounds(low: np.ndarray, high: np.ndarray) -> ob.RealVectorBounds:

@@ -22,16 +22,25 @@ numpy only; nothing here imports gymnasium, torch or ompl.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from elast_ompl.protocols import Calibration
 
-__all__ = ["PointMassWorld", "FakeLatentModel", "PointMassEnv", "RandomMLPModel",
-           "calibration_from_transitions", "check_latent_model", "ModelCheckResult",
-           "IMAGE_SHAPE"]
+__all__ = [
+    "IMAGE_SHAPE",
+    "FakeLatentModel",
+    "ModelCheckResult",
+    "PointMassEnv",
+    "PointMassWorld",
+    "RandomMLPModel",
+    "calibration_from_transitions",
+    "check_latent_model",
+]
 
 IMAGE_SHAPE = (64, 64, 3)
 _PX_LO, _PX_HI = 4.0, 59.0  # pixel centres of x (or y) = -1 and +1: the dot never clips
@@ -254,7 +263,7 @@ class FakeLatentModel:
         d = self.positions(z_next) - self.positions(z)
         return np.clip(d / self.world.step, -1.0, 1.0).astype(np.float32)
 
-    def bind_context(self, context_image: np.ndarray | None) -> "FakeLatentModel":
+    def bind_context(self, context_image: np.ndarray | None) -> FakeLatentModel:
         if context_image is not None:
             raise ValueError("FakeLatentModel takes no context image; pass None")
         return self
@@ -292,7 +301,7 @@ class RandomMLPModel:
 
         def layers(sizes, members=None):
             out = []
-            for i, o in zip(sizes[:-1], sizes[1:]):
+            for i, o in itertools.pairwise(sizes):
                 shape = (i, o) if members is None else (members, i, o)
                 w = rng.normal(0.0, 1.0 / np.sqrt(i), shape).astype(np.float32)
                 b = np.zeros((o,) if members is None else (members, 1, o), np.float32)
@@ -330,7 +339,7 @@ class RandomMLPModel:
         x = np.concatenate([z, z_next - z], axis=1).astype(np.float32)
         return np.tanh(self._mlp(x, self._pol)).astype(np.float32)
 
-    def bind_context(self, context_image: np.ndarray | None) -> "RandomMLPModel":
+    def bind_context(self, context_image: np.ndarray | None) -> RandomMLPModel:
         return self
 
     def _calibrate(self, rng: np.random.Generator, n: int = 4096) -> Calibration:
@@ -355,7 +364,7 @@ class PointMassEnv:
         start, goal: (2,) positions; reset(options={"start": ..., "goal": ...}) overrides.
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"]}
 
     def __init__(self, start=(-0.6, -0.6), goal=(0.6, -0.6), world: PointMassWorld = PointMassWorld(),
                  success_radius: float = 0.06, max_steps: int = 200):

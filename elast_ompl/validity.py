@@ -10,7 +10,7 @@ and the process then ends with nanobind's "leaked instance" warnings.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from ompl import base as ob
 

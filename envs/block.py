@@ -9,7 +9,7 @@ All four share one design (docs/ENVIRONMENTS.md gives the reasons and the measur
   fixed base, so its orientation and height never change; velocity-controlled motors;
   frictionless contacts with static box walls; no gravity;
 - action ``a`` in ``[-1, 1]^2``: the block velocity ``a * max_speed`` per axis for one control
-  step of 0.1 s (0.15 units = 2.4 px at ``|a_i| = 1``), simulated in 16 PyBullet substeps;
+  step of 0.1 s (0.25 units = 4 px at ``|a_i| = 1``), simulated in 24 PyBullet substeps;
 - observation: the scene rasterised in numpy (the same geometry as PyBullet's own camera,
   see ``pybullet_image``), obstacles at the pixel centres, the block anti-aliased by pixel
   coverage so sub-pixel motion shows; background light grey, walls dark blue, block red;
@@ -62,16 +62,18 @@ class BlockCfg:
     block_half: float = 0.15
     """Half the block side: 0.15 -> 4.8 px at 64 px. Smaller than ~0.1 (3 px) and the block
     blurs into a dot the encoder barely sees; larger than ~0.25 and the S-corridor gaps close."""
-    max_speed: float = 1.5
-    """Block speed per axis at ``|a_i| = 1`` (units/s): 0.15 units (2.4 px) per 0.1 s step.
-    Too small and hard BlockS needs more than the 100-step limit; too large and one step jumps
-    several block widths (the latent dynamics get coarse, goals get overshot)."""
+    max_speed: float = 2.5
+    """Block speed per axis at ``|a_i| = 1`` (units/s): 0.25 units (4 px) per 0.1 s step.
+    Too small and the planner's tree must be very deep: at 0.15 units a step a hard BlockS
+    case is about 70 random-action edges deep and ELAST's appendix budget of 10000
+    iterations covered only two of the three corridors (docs/ENVIRONMENTS.md); too large and
+    one step jumps a block width or more (the latent dynamics get coarse, goals overshot)."""
     control_dt: float = 0.1
     """Seconds per env step."""
-    substeps: int = 16
+    substeps: int = 24
     """PyBullet steps per env step. Contacts are found only once shapes overlap, so a block
-    can sink about ``max_speed * control_dt / substeps`` (0.01 units, 0.15 px) into a wall
-    before it is pushed out; fewer substeps, deeper; more, slower (0.22 ms/step at 16)."""
+    can sink about ``max_speed * control_dt / substeps`` (0.01 units, 0.17 px) into a wall
+    before it is pushed out; fewer substeps, deeper; more, slower (about 0.35 ms/step at 24)."""
     motor_force: float = 1000.0
     """Joint motor force limit: enough to reach the commanded velocity in one substep."""
     goal_tol: float = 0.2

@@ -9,6 +9,17 @@ from elast_ompl.planner.search import ElastSearch, plan
 from elast_ompl.planner.transitions import ModelOutputError
 from elast_ompl.planner.tree import EdgeKind, Tree, TreeSnapshot
 
-__all__ = ["ElastCfg", "EnvDefaults", "PLANNER_DEFAULTS", "env_defaults", "PlanResult",
-           "PlanStatus", "ElastSearch", "plan", "ModelOutputError", "EdgeKind", "Tree",
-           "TreeSnapshot"]
+__all__ = [
+           "PLANNER_DEFAULTS",
+           "EdgeKind",
+           "ElastCfg",
+           "ElastSearch",
+           "EnvDefaults",
+           "ModelOutputError",
+           "PlanResult",
+           "PlanStatus",
+           "Tree",
+           "TreeSnapshot",
+           "env_defaults",
+           "plan",
+]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-__all__ = ["ElastCfg", "EnvDefaults", "PLANNER_DEFAULTS", "env_defaults"]
+__all__ = ["PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
 
 TAU_T_CHOICES = (1, 2, 3, 5)
 TAU_E_CHOICES = (95, 98, 99)
@@ -75,10 +75,12 @@ class ElastCfg:
             variance test is off; the density test stays.
         rewire: False is the "no rewiring" ablation (D.4): every node keeps the parent it
             was propagated from (no choose-parent, no rewiring).
-        index_dims: dimensions of the projection behind the neighbour grid (0: brute-force
-            distances to every node). The projection is refitted to the tree's principal
-            axes as it grows. Too large: 3**(index_dims-1) cell ranges per query. Too small:
-            many candidates per cell on a high-dimensional latent manifold.
+        index_dims: at most this many dimensions for the projection behind the neighbour
+            grid (0: brute-force distances to every node). The projection is refitted to
+            the tree's principal axes as it grows, keeping the axes along which the tree
+            spans at least 3 grid cells (at least 2). Too large: up to 3**(index_dims-1) cell ranges per
+            query. Too small: many false candidates per cell when the latent manifold has
+            more dimensions than the grid.
         seed: seed of the planner's own random generator. Same seed, same model and same
             number of completed iterations: the same plan.
     """
@@ -96,7 +98,7 @@ class ElastCfg:
     use_rejection: bool = True
     single_model: bool = False
     rewire: bool = True
-    index_dims: int = 3
+    index_dims: int = 4
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -124,17 +126,17 @@ class ElastCfg:
             problems.append("r_discard_scale must be smaller than r_neigh_scale")
         if int(self.batch_size) != self.batch_size or self.batch_size < 1:
             problems.append(f"batch_size must be a positive integer, got {self.batch_size!r}")
-        if self.index_dims not in (0, 1, 2, 3, 4):
-            problems.append(f"index_dims must be 0..4, got {self.index_dims!r}")
+        if self.index_dims not in range(7):
+            problems.append(f"index_dims must be 0..6, got {self.index_dims!r}")
         if problems:
             raise ValueError("invalid ElastCfg: " + "; ".join(problems))
 
-    def replace(self, **changes) -> "ElastCfg":
+    def replace(self, **changes) -> ElastCfg:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def for_env(cls, env: str, **overrides) -> "ElastCfg":
+    def for_env(cls, env: str, **overrides) -> ElastCfg:
         """Table 3's n_iter for ``env`` (a short name such as "BlockS"), plus overrides."""
         return cls(n_iter=env_defaults(env).n_iter, **overrides)
 

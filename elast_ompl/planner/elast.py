@@ -6,8 +6,9 @@ exactly twice per query: the start and goal latents in, the solution path out.
 Contract (OMPL's ``Planner.h``): ``solve(ptc)`` checks ``ptc`` before every batch, returns
 an honest ``PlannerStatus`` and adds an ``oc.PathControl`` with ``addSolutionPath``
 (approximate flag and goal difference set). Each ``solve`` is a fresh query with a budget
-of ``cfg.n_iter`` iterations (it stops earlier when ``ptc`` fires); ``clear`` drops the
-last tree.
+of ``cfg.n_iter`` iterations (it stops earlier when ``ptc`` fires, or once the path costs
+the straight-line lower bound); ``clear`` drops the last tree. The k-th solve of an
+instance is seeded ``cfg.seed + k`` (``vary_seed``), so Benchmark runs are independent.
 
 Deliberately not overridden: ``getPlannerData`` (a Python override crashes the process
 under ``ompl.tools.Benchmark`` in ompl 2.0.1). The tree is available as numpy arrays from
@@ -56,14 +57,21 @@ class ELAST(ob.Planner):
             dimension, see ``elast_ompl.spaces``).
         model: the LatentModel (bound to its context). The planner uses the model directly
             in batches; the SpaceInformation's propagator is not called.
-        cfg: ElastCfg. The goal radius comes from the problem's ``ob.GoalState`` threshold.
+        cfg: ElastCfg (None: the defaults). The goal radius comes from the problem's ``ob.GoalState`` threshold.
         name: the planner name OMPL reports.
+        vary_seed: the k-th ``solve`` of this instance (k = 0, 1, ...) uses seed
+            ``cfg.seed + k``, so repeated runs (``ompl.tools.Benchmark``) are independent
+            samples while a fresh instance reproduces its first plan exactly. False: every
+            solve uses ``cfg.seed``.
     """
 
-    def __init__(self, si, model: LatentModel, cfg: ElastCfg = ElastCfg(), name: str = "ELAST"):
+    def __init__(self, si, model: LatentModel, cfg: ElastCfg | None = None, name: str = "ELAST",
+                 vary_seed: bool = True):
         super().__init__(si, name)
         self.model = model
-        self.cfg = cfg
+        self.cfg = cfg if cfg is not None else ElastCfg()
+        self.vary_seed = bool(vary_seed)
+        self.n_solves = 0
         self._dim = int(model.latent_dim)
         self._search: ElastSearch | None = None
         self._result: PlanResult | None = None
@@ -77,7 +85,9 @@ class ELAST(ob.Planner):
         z_start, z_goal, radius, status = self._read_query()
         if status is not None:
             return ob.PlannerStatus(status)
-        self._search = ElastSearch(self.model, z_start, z_goal, self.cfg, goal_radius=radius)
+        cfg = self.cfg.replace(seed=self.cfg.seed + self.n_solves) if self.vary_seed else self.cfg
+        self.n_solves += 1
+        self._search = ElastSearch(self.model, z_start, z_goal, cfg, goal_radius=radius)
         result = self._search.run(ptc)
         self._result = result
         if result.status is not PlanStatus.TIMEOUT:

@@ -9,7 +9,7 @@ import numpy as np
 
 from elast_ompl.planner.tree import EdgeKind, TreeSnapshot
 
-__all__ = ["PlanStatus", "PlanResult"]
+__all__ = ["PlanResult", "PlanStatus"]
 
 
 class PlanStatus(str, Enum):

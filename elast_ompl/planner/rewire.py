@@ -23,7 +23,7 @@ import numpy as np
 
 from elast_ompl.planner.tree import EdgeKind, Tree
 
-__all__ = ["EdgeScreen", "screen_edges", "choose_parent", "rewire"]
+__all__ = ["EdgeScreen", "choose_parent", "rewire", "screen_edges"]
 
 
 @dataclass

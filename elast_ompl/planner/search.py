@@ -6,17 +6,28 @@ states across the OMPL boundary around it. One iteration of the paper's loop
     select a node -> sample an action -> propagate with the ensemble mean -> reject
     (density, variance) -> discard within r_discard -> insert -> choose parent -> rewire
 
-runs here for ``batch_size`` candidates at a time: one ``predict`` and one ``log_density``
-call per batch, one edge-validity call for the batch's choose-parent, rewire and goal
-edges, and sequential, exact insertion (see ``ElastCfg.batch_size`` for what batching
-changes).
+runs here for ``batch_size`` candidates at a time (``step``):
+
+1. ``select_node``: B nodes from the tree as it was before the batch;
+2. ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction);
+3. ``discard_close``: one radius query against the tree (``neighbors.RadiusIndex``);
+   candidates within r_discard of a node are dropped;
+4. ``reject_improbable``: one ``log_density`` call, for the survivors only (a candidate
+   that is discarded anyway is never scored, which saves most of the density calls: the
+   outcome is the same, only ``n_rejected_density`` then counts the would-be insertions);
+5. ``discard_within_batch``: r_discard among the batch's survivors, earlier ones first;
+6. ``insert``: one edge-validity call for all screened choose-parent, rewire and goal
+   edges of the batch, then sequential, exact insertion with choose-parent and rewiring.
+
+See ``ElastCfg.batch_size`` for what batching changes against one-at-a-time ELAST.
+Deterministic: the same model, seed and number of completed iterations give the same plan.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,12 +36,16 @@ from elast_ompl.planner.neighbors import RadiusIndex
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.rewire import choose_parent, rewire, screen_edges
 from elast_ompl.planner.selection import NodeSelector
-from elast_ompl.planner.transitions import (REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE,
-                                            TransitionChecker)
+from elast_ompl.planner.transitions import (
+    REJECT_BOUNDS,
+    REJECT_DENSITY,
+    REJECT_VARIANCE,
+    TransitionChecker,
+)
 from elast_ompl.planner.tree import EdgeKind, Tree
 from elast_ompl.protocols import LatentModel
 
-__all__ = ["plan", "ElastSearch", "Termination"]
+__all__ = ["ElastSearch", "Termination", "plan"]
 
 log = logging.getLogger(__name__)
 
@@ -62,20 +77,35 @@ def _as_stop(ptc: Termination) -> Callable[[], bool]:
     return ptc
 
 
+_E = np.zeros(0, np.int64)
+_NO_PAIRS = (_E, _E, np.zeros(0, np.float32))
+
+
+def _keep_rows(cand: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray],
+               keep: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Keep the candidates where ``keep``; renumber the rows of their neighbour pairs."""
+    if keep.all():
+        return cand, pairs
+    row = np.cumsum(keep) - 1
+    owner, ids, dist = pairs
+    m = keep[owner]
+    return cand[keep], (row[owner[m]], ids[m], dist[m])
+
+
 class ElastSearch:
     """One ELAST query: the tree and the per-step helpers.
 
     Args:
         model: a LatentModel bound to its context.
         z_start, z_goal: (D,) latents.
-        cfg: ElastCfg.
+        cfg: ElastCfg (None: the defaults).
         goal_radius: overrides ``cfg.goal_radius`` (the OMPL adapter passes the goal's
             threshold); None falls back to cfg, then to r_neigh.
     """
 
     def __init__(self, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-                 cfg: ElastCfg = ElastCfg(), goal_radius: float | None = None):
-        self.cfg = cfg
+                 cfg: ElastCfg | None = None, goal_radius: float | None = None):
+        self.cfg = cfg = cfg if cfg is not None else ElastCfg()
         self.checker = TransitionChecker(model, cfg)
         ck = self.checker
         self.dim, self.action_dim = ck.dim, ck.action_dim
@@ -128,18 +158,19 @@ class ElastSearch:
 
     def step(self, b: int) -> None:
         """One batch of ``b`` candidate expansions."""
-        tree = self.tree
-        n0 = tree.n
+        n0 = self.tree.n
         parents = self.select_node(b)
         actions = self.rng.uniform(self.checker.action_low, self.checker.action_high,
                                    (b, self.action_dim)).astype(np.float32)
         z_new, ok = self.expand(parents, actions)
         self.n_iter_done += b
-        kept, pairs = self.discard_close(z_new, ok)
+        cand, near = self.discard_close(z_new, ok)
+        cand, near = self.reject_improbable(parents, z_new, cand, near)
+        kept, pairs = self.discard_within_batch(z_new, cand, near)
         if kept.size == 0:
             return
         self.insert(n0, z_new[kept], parents[kept], actions[kept], pairs)
-        self.index.add(tree.states, tree.n)
+        self.index.add(self.tree.states, self.tree.n)
 
     # --- one helper per step of the method --------------------------------------------
     def select_node(self, b: int) -> np.ndarray:
@@ -148,17 +179,50 @@ class ElastSearch:
         return nodes
 
     def expand(self, parents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Steps 2-3a: propagate with the ensemble mean and apply the rejection tests."""
-        exp = self.checker.expand(self.tree.states[parents], actions)
+        """Steps 2-3a: propagate with the ensemble mean; reject out-of-bounds and
+        high-variance successors (both come free with the prediction)."""
+        exp = self.checker.propagate(self.tree.states[parents], actions)
         counts = np.bincount(exp.reason, minlength=4)
-        for r in self.n_rejected:
-            self.n_rejected[r] += int(counts[r])
+        self.n_rejected[REJECT_BOUNDS] += int(counts[REJECT_BOUNDS])
+        self.n_rejected[REJECT_VARIANCE] += int(counts[REJECT_VARIANCE])
         return exp.z_next, exp.valid
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
                       ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Step 3b: drop candidates within r_discard of a tree node or of a candidate kept
-        earlier in the batch.
+        """Step 3b against the tree: drop candidates within r_discard of a tree node.
+
+        Returns:
+            cand: batch positions of the survivors.
+            near: their tree neighbours within r_neigh as (row into cand, node, distance),
+                sorted by row.
+        """
+        cand = np.flatnonzero(ok)
+        if cand.size == 0:
+            return cand, _NO_PAIRS
+        owner, ids, dist = self.index.query(self.tree.states, z_new[cand], self.r_neigh)
+        close = np.zeros(cand.size, bool)
+        close[owner[dist < self.r_discard]] = True
+        self.n_discarded += int(close.sum())
+        return _keep_rows(cand, (owner, ids, dist), ~close)
+
+    def reject_improbable(self, parents: np.ndarray, z_new: np.ndarray, cand: np.ndarray,
+                          near: tuple[np.ndarray, np.ndarray, np.ndarray]
+                          ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Step 3a's density test, run only on the candidates that survived r_discard (a
+        discarded candidate is never inserted, so scoring it would be wasted model time).
+        ``n_rejected_density`` therefore counts only candidates that would have been
+        inserted."""
+        if cand.size == 0:
+            return cand, near
+        ok = self.checker.density_ok(self.tree.states[parents[cand]], z_new[cand])
+        self.n_rejected[REJECT_DENSITY] += int(cand.size - ok.sum())
+        return _keep_rows(cand, near, ok)
+
+    def discard_within_batch(self, z_new: np.ndarray, cand: np.ndarray,
+                             near: tuple[np.ndarray, np.ndarray, np.ndarray]
+                             ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Step 3b within the batch: a candidate within r_discard of one kept earlier in the
+        batch is dropped, as if the batch were inserted one candidate at a time.
 
         Returns:
             kept: batch positions of the new nodes, in insertion order.
@@ -166,45 +230,35 @@ class ElastSearch:
                 ``kept``, j is a tree index (the k-th new node gets index n0 + k; new nodes
                 appear as j only for k' > k, so each pair is listed once).
         """
-        n0 = self.tree.n
-        cand = np.flatnonzero(ok)
-        e = np.zeros(0, np.int64)
-        if cand.size == 0:
-            return e, (e, e, np.zeros(0, np.float32))
-        zc = z_new[cand]
-        owner, ids, dist = self.index.query(self.tree.states, zc, self.r_neigh)
-        near = np.zeros(cand.size, bool)
-        near[owner[dist < self.r_discard]] = True
-        surv = np.flatnonzero(~near)
-        s = surv.size
+        s = cand.size
         if s == 0:
-            self.n_discarded += int(cand.size)
-            return e, (e, e, np.zeros(0, np.float32))
-        zs = zc[surv]
-        diff = zs[:, None, :] - zs[None, :, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            return cand, _NO_PAIRS
+        n0 = self.tree.n
+        zs = z_new[cand].astype(np.float64)
+        zs -= zs.mean(axis=0)  # centred: the expanded form below stays precise
+        sq = np.einsum("ij,ij->i", zs, zs)
+        d2 = sq[:, None] + sq[None, :] - 2.0 * (zs @ zs.T)  # small: single-threaded BLAS
         low = self._strict_lower[:s, :s]
         close = (d2 < self.r_discard ** 2) & low
         keep = np.ones(s, bool)
-        if close.any():  # earlier candidates win, as if inserted one at a time
+        if close.any():
             for i in np.flatnonzero(close.any(axis=1)):
                 if (close[i, :i] & keep[:i]).any():
                     keep[i] = False
-        kept = np.flatnonzero(keep)
-        self.n_discarded += int(cand.size - kept.size)
-        kmap = np.full(cand.size, -1, np.int64)
-        kmap[surv[kept]] = np.arange(kept.size)
-        k_old = kmap[owner]
-        m = k_old >= 0
-        dk = d2[np.ix_(kept, kept)]
-        kk, jj = np.nonzero((dk <= self.r_neigh ** 2) & low[: kept.size, : kept.size])
-        pk = np.concatenate([k_old[m], kk])
-        pj = np.concatenate([ids[m], n0 + jj])
-        pd = np.concatenate([dist[m], np.sqrt(dk[kk, jj]).astype(np.float32)])
+            self.n_discarded += int(s - keep.sum())
+            cand, near = _keep_rows(cand, near, keep)
+            kept = np.flatnonzero(keep)
+            d2 = d2[np.ix_(kept, kept)]
+            low = low[: kept.size, : kept.size]
+        pk, pj, pd = near
+        kk, jj = np.nonzero((d2 <= self.r_neigh ** 2) & low)
         if kk.size:
+            pk = np.concatenate([pk, kk])
+            pj = np.concatenate([pj, n0 + jj])
+            pd = np.concatenate([pd, np.sqrt(np.maximum(d2[kk, jj], 0.0)).astype(np.float32)])
             order = np.argsort(pk, kind="stable")
             pk, pj, pd = pk[order], pj[order], pd[order]
-        return cand[surv[kept]], (pk, pj, pd)
+        return cand, (pk, pj, pd)
 
     def insert(self, n0: int, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
                pairs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
@@ -300,14 +354,14 @@ class ElastSearch:
 
     def result(self) -> PlanResult:
         tree = self.tree
-        common = dict(
-            n_nodes=tree.n, n_iter_done=self.n_iter_done,
-            n_rejected_density=self.n_rejected[REJECT_DENSITY],
-            n_rejected_variance=self.n_rejected[REJECT_VARIANCE],
-            n_rejected_bounds=self.n_rejected[REJECT_BOUNDS],
-            n_discarded=self.n_discarded, n_rewired=self.n_rewired,
-            n_edge_checks=self.n_edge_checks, time_s=self.time_s, planner="elast",
-            tree=tree.snapshot(self.selector.count))
+        common = {
+            "n_nodes": tree.n, "n_iter_done": self.n_iter_done,
+            "n_rejected_density": self.n_rejected[REJECT_DENSITY],
+            "n_rejected_variance": self.n_rejected[REJECT_VARIANCE],
+            "n_rejected_bounds": self.n_rejected[REJECT_BOUNDS],
+            "n_discarded": self.n_discarded, "n_rewired": self.n_rewired,
+            "n_edge_checks": self.n_edge_checks, "time_s": self.time_s, "planner": "elast",
+            "tree": tree.snapshot(self.selector.count)}
         if self.trivial:
             return PlanResult(
                 status=PlanStatus.EXACT, latents=self.z_start[None].copy(),
@@ -354,14 +408,14 @@ class ElastSearch:
 
 
 def plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-         cfg: ElastCfg = ElastCfg(), ptc: Termination = None, *,
+         cfg: ElastCfg | None = None, ptc: Termination = None, *,
          goal_radius: float | None = None) -> PlanResult:
     """Plan one ELAST query in latent space, without OMPL.
 
     Args:
         model: a LatentModel (bound to its context).
         z_start, z_goal: (D,) float32 latents.
-        cfg: ElastCfg (n_iter, probabilities, thresholds, ablations, seed...).
+        cfg: ElastCfg (n_iter, probabilities, thresholds, ablations, seed...); None: defaults.
         ptc: when to stop early: a callable returning True (checked before every batch),
             a time limit in seconds, or None for all ``cfg.n_iter`` iterations.
         goal_radius: overrides ``cfg.goal_radius``.

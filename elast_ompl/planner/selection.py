@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NodeSelector", "UNIFORM", "SPARSE", "GOAL"]
+__all__ = ["GOAL", "SPARSE", "UNIFORM", "NodeSelector"]
 
 UNIFORM, SPARSE, GOAL = 0, 1, 2
 

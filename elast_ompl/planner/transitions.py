@@ -22,9 +22,10 @@ import numpy as np
 from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["ModelOutputError", "TransitionChecker", "Expansion"]
+__all__ = ["Expansion", "ModelOutputError", "TransitionChecker"]
 
-# Reasons a candidate expansion is rejected, as stored in Expansion.reason.
+# Reasons a candidate expansion is rejected, as stored in Expansion.reason. The tests run in
+# the order bounds, variance (both free with the prediction), density (a model call).
 OK, REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE = 0, 1, 2, 3
 
 
@@ -38,7 +39,7 @@ class Expansion:
 
     Attributes:
         z_next: (B, D) float32, the ensemble mean (member 0 with single_model).
-        reason: (B,) int8: OK, REJECT_BOUNDS, REJECT_DENSITY or REJECT_VARIANCE
+        reason: (B,) int8: OK, REJECT_BOUNDS, REJECT_VARIANCE or REJECT_DENSITY
             (the first test that failed, in that order).
     """
 
@@ -114,24 +115,29 @@ class TransitionChecker:
     def in_bounds(self, z: np.ndarray) -> np.ndarray:
         return np.all((z >= self.z_low) & (z <= self.z_high), axis=1)
 
-    def expand(self, z: np.ndarray, a: np.ndarray) -> Expansion:
-        """Propagate (B, D) latents with (B, A) actions and apply the rejection tests.
-
-        The density is evaluated only for candidates inside the bounds, and only when
-        rejection is on (it is the more expensive half of an expansion otherwise wasted).
-        """
+    def propagate(self, z: np.ndarray, a: np.ndarray) -> Expansion:
+        """Propagate (B, D) latents with (B, A) actions; apply the tests that come free with
+        the prediction (bounds, then variance). The density test is ``density_ok``: the
+        planner runs it only on candidates that survive the r_discard test."""
         z_next, var = self.predict(z, a)
-        reason = np.where(self.in_bounds(z_next), OK, REJECT_BOUNDS).astype(np.int8)
-        if self.use_rejection:
-            live = np.flatnonzero(reason == OK)
-            if live.size:
-                dens = self.log_density(z[live], z_next[live])
-                bad_d = dens < self.density_thr
-                reason[live[bad_d]] = REJECT_DENSITY
-                if self.use_variance:
-                    bad_v = ~bad_d & (var[live] > self.variance_thr)
-                    reason[live[bad_v]] = REJECT_VARIANCE
+        ok = self.in_bounds(z_next)
+        reason = np.where(ok, OK, REJECT_BOUNDS).astype(np.int8)
+        if self.use_variance:
+            reason[ok & (var > self.variance_thr)] = REJECT_VARIANCE
         return Expansion(z_next=z_next, reason=reason)
+
+    def density_ok(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        """(K,) bool: the transitions pass the density test (all True without rejection)."""
+        if not self.use_rejection or z.shape[0] == 0:
+            return np.ones(z.shape[0], bool)
+        return self.log_density(z, z_next) >= self.density_thr
+
+    def expand(self, z: np.ndarray, a: np.ndarray) -> Expansion:
+        """``propagate`` and then ``density_ok`` on the survivors: every test at once."""
+        exp = self.propagate(z, a)
+        live = np.flatnonzero(exp.reason == OK)
+        exp.reason[live[~self.density_ok(z[live], exp.z_next[live])]] = REJECT_DENSITY
+        return exp
 
     def check_edges(self, z_from: np.ndarray, z_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Validity of K edges between existing latents, and the policy's action for each.

@@ -10,8 +10,15 @@ from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.planner.transitions import ModelOutputError
 from elast_ompl.problem import build_problem
 from elast_ompl.propagator import LatentPropagator
-from elast_ompl.spaces import (arrays_to_path, make_control_space, make_space_information,
-                               make_state_space, new_state, path_to_arrays, read_state)
+from elast_ompl.spaces import (
+    arrays_to_path,
+    make_control_space,
+    make_space_information,
+    make_state_space,
+    new_state,
+    path_to_arrays,
+    read_state,
+)
 from elast_ompl.testing import FakeLatentModel
 from elast_ompl.validity import bounds_checker
 

@@ -14,8 +14,7 @@ from elast_ompl.planner.search import plan
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.problem import build_problem
 from elast_ompl.propagator import LatentPropagator
-from elast_ompl.spaces import (make_control_space, make_state_space, new_state,
-                               path_to_arrays)
+from elast_ompl.spaces import make_control_space, make_state_space, new_state, path_to_arrays
 from elast_ompl.validity import bounds_checker
 
 
@@ -105,3 +104,14 @@ def test_rewired_edges_are_reported(fake, query):
         # float32 round-off; OMPL's check() compares at float epsilon and may still say no
         assert np.all(res.replay_error < 1e-5)
         assert isinstance(prob.ss.getSolutionPath().check(), bool)
+
+
+def test_repeated_solves_are_independent_fresh_planners_reproduce(fake, query):
+    with build_problem(fake, *query, ElastCfg(n_iter=1000)) as prob:
+        trees = []
+        for _ in range(2):
+            prob.set_planner("elast")  # a fresh instance
+            trees.append(prob.solve().tree.states)
+        again = prob.solve().tree.states  # the same instance, second solve: next seed
+    assert np.array_equal(trees[0], trees[1])
+    assert again.shape != trees[1].shape or not np.array_equal(again, trees[1])

@@ -37,7 +37,7 @@ SCRIPT = textwrap.dedent('''
 
 def run(mode: str, tmp_path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", f"MODE = {mode!r}\n" + SCRIPT],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path, check=False)
 
 
 def test_script_exits_without_leak_warnings(tmp_path):

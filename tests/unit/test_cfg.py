@@ -24,9 +24,9 @@ def test_unknown_env_lists_the_known_ones():
         env_defaults("Blocks")
 
 
-@pytest.mark.parametrize("bad", [dict(tau_t=4), dict(tau_e=90), dict(p_goal=0.5),
-                                 dict(batch_size=0), dict(n_iter=-1), dict(goal_radius=0.0),
-                                 dict(r_discard_scale=2.0), dict(index_dims=7)])
+@pytest.mark.parametrize("bad", [{"tau_t": 4}, {"tau_e": 90}, {"p_goal": 0.5},
+                                 {"batch_size": 0}, {"n_iter": -1}, {"goal_radius": 0.0},
+                                 {"r_discard_scale": 2.0}, {"index_dims": 7}])
 def test_invalid_values_are_refused(bad):
     with pytest.raises(ValueError, match="invalid ElastCfg"):
         ElastCfg(**bad)

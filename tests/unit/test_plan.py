@@ -15,7 +15,6 @@ from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.testing import FakeLatentModel
 
 
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_goes_around_the_wall_never_through_it(fake, query, seed):
     res = plan(fake, *query, ElastCfg(n_iter=8000, seed=seed))

@@ -4,8 +4,13 @@ import numpy as np
 import pytest
 
 from elast_ompl.protocols import Calibration, LatentModel
-from elast_ompl.testing import (FakeLatentModel, PointMassEnv, PointMassWorld, RandomMLPModel,
-                                check_latent_model)
+from elast_ompl.testing import (
+    FakeLatentModel,
+    PointMassEnv,
+    PointMassWorld,
+    RandomMLPModel,
+    check_latent_model,
+)
 
 
 def test_fake_satisfies_the_protocol(fake):
@@ -65,7 +70,7 @@ def test_env_follows_the_gymnasium_api(fake):
     env = PointMassEnv(start=(-0.3, 0.0), goal=(-0.3, 0.1), success_radius=0.05, max_steps=3)
     obs, info = env.reset(seed=0)
     assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8 and not info["success"]
-    obs, reward, terminated, truncated, info = env.step(np.array([0.0, 0.7], np.float32))
+    obs, _reward, terminated, truncated, info = env.step(np.array([0.0, 0.7], np.float32))
     assert terminated and info["success"] and not truncated
     assert np.allclose(fake.positions(fake.encode(obs[None]))[0], [-0.3, 0.105], atol=2e-3)
     env.reset(options={"start": (0.5, 0.5), "goal": (0.9, 0.9)})

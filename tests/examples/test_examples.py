@@ -1,0 +1,69 @@
+"""Each tutorial and the `elast` command run end to end on the shipped BlockS model."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.slow, pytest.mark.pybullet, pytest.mark.ompl]
+
+
+def _run(args, tmp_path, timeout=600):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=timeout,
+                       env=env)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "leaked" not in r.stderr, r.stderr[-3000:]  # nanobind leak warnings
+    return r
+
+
+def test_plan_blocks_example(tmp_path):
+    r = _run([sys.executable, str(ROOT / "examples" / "plan_blocks.py"), "--test",
+              "--out", str(tmp_path / "out")], tmp_path)
+    assert "first query  elast" in r.stdout and "execute      rrt" in r.stdout
+    for name in ("elast", "rrt"):
+        assert (tmp_path / "out" / f"plan_{name}.png").stat().st_size > 5000
+        assert (tmp_path / "out" / f"episode_{name}.gif").stat().st_size > 1000
+
+
+def test_cli_evaluate_and_plan(tmp_path):
+    elast = [sys.executable, "-m", "elast_cli.main"]
+    _run(elast + ["evaluate", "BlockS", "--planner", "elast", "--cases", "2", "--n-iter",
+                  "1500", "--difficulty", "easy", "--json", str(tmp_path / "e.json"),
+                  "--quiet"], tmp_path)
+    res = json.loads((tmp_path / "e.json").read_text())
+    assert res["n_cases"] == 2 and len(res["cases"]) == 2
+    assert 0.0 <= res["success_rate"] <= 1.0 and res["planning_time_median_s"] > 0
+    assert {"seed", "success", "steps"} <= set(res["cases"][0])
+    _run(elast + ["plan", "BlockS", "--planner", "kpiece", "--difficulty", "easy", "--n-iter",
+                  "800", "--out", str(tmp_path / "p")], tmp_path)
+    assert (tmp_path / "p" / "episode_kpiece.gif").exists()
+
+
+def test_cli_benchmark_builds_database(tmp_path):
+    import sqlite3
+    elast = [sys.executable, "-m", "elast_cli.main"]
+    _run(elast + ["benchmark", "BlockS", "--planners", "elast,rrt", "--runs", "2",
+                  "--time-limit", "0.3", "--n-iter", "1000", "--out", str(tmp_path / "b")],
+         tmp_path)
+    con = sqlite3.connect(tmp_path / "b" / "benchmark.db")
+    cols = [row[1] for row in con.execute("pragma table_info(runs)")]
+    assert "final_latent_distance_to_goal" in cols and "tree_size" in cols
+    assert con.execute("select count(*) from runs").fetchone()[0] == 4
+    con.close()
+
+
+def test_cli_errors_are_clear(tmp_path):
+    elast = [sys.executable, "-m", "elast_cli.main"]
+    r = subprocess.run(elast + ["plan", "NoSuchEnv", "--out", "x"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "BlockS" in (r.stderr + r.stdout)  # lists the known names
+    r = subprocess.run(elast + ["evaluate", "BlockAsym", "--model", str(ROOT / "models" / "BlockS"),
+                                "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode != 0 and "not for elast/BlockAsym-v0" in (r.stderr + r.stdout)
