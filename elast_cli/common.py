@@ -8,7 +8,8 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model", "write_json", "setup_logging"]
+__all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
+           "write_json", "setup_logging"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
 MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))

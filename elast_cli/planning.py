@@ -104,8 +104,9 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
              **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed + i)."""
-    import envs
     from tqdm.auto import tqdm
+
+    import envs
     cfg = mpc_cfg(env_id, n_iter, time_limit, seed, **planner_overrides)
     env = envs.make(env_id)
     rows: list[CaseResult] = []

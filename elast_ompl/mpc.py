@@ -12,7 +12,8 @@ normally advances one waypoint per step (the path's edges are single steps), ski
 when the system moved further than planned, and waits on a waypoint it has not reached.
 It replans every ``n_replan`` steps, when the path is exhausted (the target is the last
 waypoint and the system is within ``waypoint_tol`` of it, or it has targeted the last
-waypoint for ``n_replan`` steps), and never more than once a step.
+waypoint for ``n_replan`` steps), when it stalls (the same intermediate waypoint targeted
+for ``stall_steps`` steps), and never more than once a step.
 
 The episode ends on ``info["success"]``, ``terminated``, ``truncated`` or ``n_max`` steps.
 """
@@ -28,6 +29,7 @@ import numpy as np
 
 from elast_ompl.planner.cfg import ElastCfg, env_defaults
 from elast_ompl.planner.result import PlanResult
+from elast_ompl.planner.transitions import TransitionChecker
 from elast_ompl.problem import PLANNER_NAMES, plan_with
 from elast_ompl.protocols import Calibration, LatentModel
 
@@ -56,6 +58,12 @@ class MPCCfg:
             the executor may skip a detour that the path makes around an obstacle (a later
             waypoint can be close in latent space yet far along the path). Too small: it
             cannot catch up when the system moved further than planned.
+        shortcut: steer to the furthest of the next ``shortcut`` waypoints that is one
+            executable step away (the planner's edge test from the current latent), else
+            to the next one. 1 follows the path edge by edge. Too large: a far waypoint
+            that the model wrongly thinks reachable pulls the system off the path. Too
+            small: a path of short random-action edges is executed at their average
+            length, not at the speed the system can move.
         stall_steps: replan when the executor has targeted the same intermediate waypoint
             for this many steps without reaching it (the path is not executable there, e.g.
             a policy edge that clips a wall corner). Too small: replans on every slow
@@ -71,6 +79,7 @@ class MPCCfg:
     planner: ElastCfg = field(default_factory=ElastCfg)
     time_limit: float | None = None
     lookahead: int = 3
+    shortcut: int = 4
     stall_steps: int = 4
     waypoint_tol: float | None = None
     seed: int | None = 0
@@ -184,6 +193,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     tol = cfg.waypoint_tol if cfg.waypoint_tol is not None else cal.r_discard
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
     z_goal = _encode(model, goal_image, "goal_image")
+    checker = TransitionChecker(model, cfg.planner)
 
     if initial_observation is None:
         obs, info = env.reset(seed=cfg.seed, options=reset_options)
@@ -226,17 +236,14 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
             on_target, last_target = 0, -1
             if len(path) == 1:  # trivial plan: already at the goal latent; hold still
                 path = np.vstack([path, path])
-        target = min(idx + 1, len(path) - 1)
+        target, a = _choose_target(model, checker, z_now, path, idx, cfg.shortcut)
         on_last = on_last + 1 if target == len(path) - 1 else 0
         if target == len(path) - 1:
             on_target = 0
         else:
             on_target = on_target + 1 if target == last_target else 1
         last_target = target
-        a = np.asarray(model.propose_action(z_now[None], path[target][None]), np.float32)
-        if a.shape != (1, low.shape[0]) or not np.isfinite(a).all():
-            raise FloatingPointError(f"model.propose_action returned {a} (shape {a.shape})")
-        a = np.clip(a[0], low, high)
+        a = np.clip(a, low, high)
         obs, _, terminated, truncated, info = env.step(a)
         res.steps += 1
         since_plan += 1
@@ -261,6 +268,29 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     return res
 
 
+def _choose_target(model: LatentModel, checker: TransitionChecker, z_now: np.ndarray,
+                   path: np.ndarray, idx: int, shortcut: int) -> tuple[int, np.ndarray]:
+    """The waypoint to steer to and the policy's action for it.
+
+    Among the next ``shortcut`` waypoints, the furthest one that is one executable step
+    away: the transition z_now -> z_j passes the planner's edge test (density, variance
+    and, with ``edge_replay_tol``, the ensemble lands near z_j under the policy's action).
+    Falls back to the next waypoint. Without shortcuts a path of short random-action edges
+    is executed one edge per step, far slower than the system can move.
+    """
+    last = len(path) - 1
+    cands = np.arange(idx + 1, min(idx + 1 + max(shortcut, 1), last + 1))
+    if len(cands) == 0:
+        cands = np.array([last])
+    z_from = np.broadcast_to(z_now, (len(cands), z_now.shape[0]))
+    if len(cands) == 1:
+        act = checker.propose_action(np.ascontiguousarray(z_from), path[cands])
+        return int(cands[0]), act[0]
+    valid, act = checker.check_edges(np.ascontiguousarray(z_from), path[cands])
+    k = int(np.flatnonzero(valid).max()) if valid.any() else 0
+    return int(cands[k]), act[k]
+
+
 def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg,
           planner: str, k: int, res: EpisodeResult) -> PlanResult:
     pcfg = cfg.planner.replace(seed=cfg.planner.seed + k)
@@ -272,7 +302,8 @@ def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg
         res.messages.append(f"step {res.steps}: {plan.message}")
     elif not plan.exact:
         res.n_approximate += 1
-        msg = (f"step {res.steps}: plan {k} is {plan.status.value}: {plan.message or 'goal not reached'}"
+        why = plan.message or "goal not reached"
+        msg = (f"step {res.steps}: plan {k} is {plan.status.value}: {why}"
                "; following it towards the closest reachable latent")
         res.messages.append(msg)
         log.warning("%s", msg)

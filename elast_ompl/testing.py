@@ -366,7 +366,8 @@ class PointMassEnv:
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, start=(-0.6, -0.6), goal=(0.6, -0.6), world: PointMassWorld = PointMassWorld(),
+    def __init__(self, start=(-0.6, -0.6), goal=(0.6, -0.6),
+                 world: PointMassWorld = PointMassWorld(),
                  success_radius: float = 0.06, max_steps: int = 200):
         self.world = world
         self.start = np.asarray(start, np.float64)

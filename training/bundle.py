@@ -26,8 +26,15 @@ import torch
 
 from training.config import TrainCfg
 from training.fit import atomic_torch_save
-from training.models import (CPCEncoder, ContextAE, DynamicsEnsemble, ImageNormaliser, Policy,
-                             TransitionDensity, VAEEncoder)
+from training.models import (
+    ContextAE,
+    CPCEncoder,
+    DynamicsEnsemble,
+    ImageNormaliser,
+    Policy,
+    TransitionDensity,
+    VAEEncoder,
+)
 from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
 
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
@@ -157,7 +164,8 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
             mod.load_state_dict(state[name])
         except RuntimeError as e:
             raise BundleError(f"{path}: the weights of {name!r} do not match config.json "
-                              f"({str(e).splitlines()[0]}); retrain or use the matching config") from e
+                              f"({str(e).splitlines()[0]}); retrain or use the matching "
+                              "config") from e
     return runtime_from_modules(m, cfg, conf["env_id"], np.asarray(conf["action_low"], np.float32),
                                 np.asarray(conf["action_high"], np.float32), calib)
 

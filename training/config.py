@@ -171,8 +171,11 @@ def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
         )
     else:
         raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
+    if encoder_kind not in ("cpc", "vae", "vae_dyn"):
+        raise ValueError(f"unknown encoder_kind {encoder_kind!r}: use cpc, vae or vae_dyn")
+    vae = dataclasses.replace(cfg.vae, dynamics_weight=1.0 if encoder_kind == "vae_dyn" else 0.0)
     return dataclasses.replace(
-        cfg, seed=seed, encoder_kind=encoder_kind, use_context_ae=use_context,
+        cfg, seed=seed, encoder_kind=encoder_kind, use_context_ae=use_context, vae=vae,
         ensemble=dataclasses.replace(cfg.ensemble, hidden=hidden),
         density=dataclasses.replace(cfg.density, hidden=hidden),
         policy=dataclasses.replace(cfg.policy, hidden=hidden),

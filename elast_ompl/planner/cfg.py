@@ -56,6 +56,14 @@ class ElastCfg:
             close to a tree node is discarded. Too large: the tree is too coarse to pass
             narrow gaps. Too small: many near-duplicate nodes, slower queries, and the sparse
             weights lose meaning.
+        edge_replay_tol: an edge between two tree nodes (choose-parent, rewiring; not the
+            goal edge, whose end is the encoded goal image) must also be executable: propagating the policy's action
+            propose_action(z_i, z_j) with the ensemble mean must land within
+            edge_replay_tol * d_avg of z_j. Our addition to the paper's density and
+            variance tests (docs/PLANNER.md): without it, rewired edges that clip a wall
+            corner pass the density test and the executed block pushes into the wall.
+            None switches it off. Too large: unexecutable shortcuts survive. Too small:
+            few rewired edges survive and paths stay as jagged as they were grown.
         batch_size: candidate expansions evaluated per model call. Batching changes the
             order of events against a one-at-a-time ELAST: the B nodes of a batch are
             selected from the tree as it was before the batch, and the edge candidates of
@@ -78,9 +86,9 @@ class ElastCfg:
         index_dims: at most this many dimensions for the projection behind the neighbour
             grid (0: brute-force distances to every node). The projection is refitted to
             the tree's principal axes as it grows, keeping the axes along which the tree
-            spans at least 3 grid cells (at least 2). Too large: up to 3**(index_dims-1) cell ranges per
-            query. Too small: many false candidates per cell when the latent manifold has
-            more dimensions than the grid.
+            spans at least 3 grid cells (at least 2). Too large: up to 3**(index_dims-1)
+            cell ranges per query. Too small: many false candidates per cell when the
+            latent manifold has more dimensions than the grid.
         seed: seed of the planner's own random generator. Same seed, same model and same
             number of completed iterations: the same plan.
     """
@@ -94,6 +102,7 @@ class ElastCfg:
     goal_radius: float | None = None
     r_neigh_scale: float = 1.5
     r_discard_scale: float = 0.5
+    edge_replay_tol: float | None = 0.5
     batch_size: int = 64
     use_rejection: bool = True
     single_model: bool = False
@@ -124,6 +133,9 @@ class ElastCfg:
             problems.append("r_neigh_scale and r_discard_scale must be positive")
         if self.r_discard_scale >= self.r_neigh_scale:
             problems.append("r_discard_scale must be smaller than r_neigh_scale")
+        if self.edge_replay_tol is not None and not self.edge_replay_tol > 0:
+            problems.append(f"edge_replay_tol must be positive or None, got "
+                            f"{self.edge_replay_tol!r}")
         if int(self.batch_size) != self.batch_size or self.batch_size < 1:
             problems.append(f"batch_size must be a positive integer, got {self.batch_size!r}")
         if self.index_dims not in range(7):

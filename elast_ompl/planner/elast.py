@@ -57,7 +57,8 @@ class ELAST(ob.Planner):
             dimension, see ``elast_ompl.spaces``).
         model: the LatentModel (bound to its context). The planner uses the model directly
             in batches; the SpaceInformation's propagator is not called.
-        cfg: ElastCfg (None: the defaults). The goal radius comes from the problem's ``ob.GoalState`` threshold.
+        cfg: ElastCfg (None: the defaults). The goal radius comes from the problem's
+            ``ob.GoalState`` threshold.
         name: the planner name OMPL reports.
         vary_seed: the k-th ``solve`` of this instance (k = 0, 1, ...) uses seed
             ``cfg.seed + k``, so repeated runs (``ompl.tools.Benchmark``) are independent

@@ -79,6 +79,7 @@ def _as_stop(ptc: Termination) -> Callable[[], bool]:
 
 _E = np.zeros(0, np.int64)
 _NO_PAIRS = (_E, _E, np.zeros(0, np.float32))
+_NO_EDGES = (np.zeros(0, bool), np.zeros((0, 0), np.float32))
 
 
 def _keep_rows(cand: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -268,12 +269,12 @@ class ElastSearch:
         pk, pj, pd = pairs
         k_n = zk.shape[0]
         diff = zk - tree.states[exp_parent]
-        d_exp = np.sqrt(np.einsum("ij,ij->i", diff, diff)).astype(np.float64)
-        gdiff = zk - self.z_goal
-        d_goal = np.sqrt(np.einsum("ij,ij->i", gdiff, gdiff)).astype(np.float64)
+        d_exp = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        diff = zk - self.z_goal
+        d_goal = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
         near_goal = np.flatnonzero(d_goal <= self.goal_radius)
-        z_from, z_to = [zk[near_goal]], [np.broadcast_to(self.z_goal, (near_goal.size, self.dim))]
-        cp = rw = np.zeros(0, np.int64)
+        z_from, z_to = [zk[near_goal]], [np.repeat(self.z_goal[None], near_goal.size, axis=0)]
+        cp = rw = _E
         if self.cfg.rewire and pk.size:
             init_cost = tree.cost[exp_parent] + d_exp
             scr = screen_edges(tree.cost, n0, init_cost, exp_parent, pk, pj, pd, eps)
@@ -285,8 +286,14 @@ class ElastSearch:
                 z_from += [z_j[cp], zk[pk[rw]]]
                 z_to += [zk[pk[cp]], z_j[rw]]
         n_goal = near_goal.size
-        valid, edge_act = ck.check_edges(np.concatenate(z_from), np.concatenate(z_to))
-        self.n_edge_checks += int(valid.size)
+        if len(z_from) > 1 or n_goal:
+            zf_all = np.concatenate(z_from)
+            replay = np.ones(len(zf_all), bool)
+            replay[:n_goal] = False  # goal edges: the paper's tests only (see connect_goal)
+            valid, edge_act = ck.check_edges(zf_all, np.concatenate(z_to), replay=replay)
+            self.n_edge_checks += int(valid.size)
+        else:
+            valid, edge_act = _NO_EDGES
         cp_ok = valid[n_goal: n_goal + cp.size]
         rw_ok = valid[n_goal + cp.size:]
         if not (cp_ok.any() or rw_ok.any()):
@@ -331,7 +338,10 @@ class ElastSearch:
         if not near.any():
             return
         zn = z[near]
-        valid, act = self.checker.check_edges(zn, np.broadcast_to(self.z_goal, zn.shape))
+        # the goal edge gets the paper's tests only: z_goal is an encoded image, not a tree
+        # state, and MPC closes the last step in closed loop anyway
+        valid, act = self.checker.check_edges(zn, np.broadcast_to(self.z_goal, zn.shape),
+                                              replay=np.zeros(len(zn), bool))
         self.n_edge_checks += int(valid.size)
         for node, dist, a in zip(nodes[near][valid], d[near][valid], act[valid]):
             self.goal_nodes.append(int(node))

@@ -7,7 +7,9 @@ expansions and edges and for the stock planners' one-state propagator alike:
   log_density(z, z') >= thr(tau_t), variance(z, a) <= thr(tau_e) and z' lies in the
   latent bounds;
 * an edge between two existing latents z_i -> z_j is valid iff
-  log_density(z_i, z_j) >= thr(tau_t) and variance(z_i, propose_action(z_i, z_j)) <= thr(tau_e).
+  log_density(z_i, z_j) >= thr(tau_t) and variance(z_i, propose_action(z_i, z_j)) <= thr(tau_e),
+  and (unless ``edge_replay_tol`` is None) the ensemble mean from z_i under that action lands
+  within edge_replay_tol * d_avg of z_j: the edge is executable by the policy.
 
 The variance of a transition is the variance across ensemble members, averaged over the
 latent dimensions.
@@ -85,6 +87,8 @@ class TransitionChecker:
         self.use_variance = self.use_rejection and not self.single_model and self.n_members > 1
         self.density_thr = float(self.cal.log_density_threshold(cfg.tau_t))
         self.variance_thr = float(self.cal.variance_threshold(cfg.tau_e))
+        self.replay_tol = (None if cfg.edge_replay_tol is None
+                           else float(cfg.edge_replay_tol) * float(self.cal.d_avg))
         self.z_low = np.asarray(self.cal.z_low, np.float32).reshape(self.dim)
         self.z_high = np.asarray(self.cal.z_high, np.float32).reshape(self.dim)
         self.action_low = np.asarray(model.action_low, np.float32).reshape(self.action_dim)
@@ -139,8 +143,12 @@ class TransitionChecker:
         exp.reason[live[~self.density_ok(z[live], exp.z_next[live])]] = REJECT_DENSITY
         return exp
 
-    def check_edges(self, z_from: np.ndarray, z_to: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def check_edges(self, z_from: np.ndarray, z_to: np.ndarray,
+                    replay: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Validity of K edges between existing latents, and the policy's action for each.
+
+        Args:
+            replay: (K,) bool, which edges get the executability test (None: all).
 
         Returns:
             valid: (K,) bool; actions: (K, A) float32 = propose_action(z_from, z_to).
@@ -152,8 +160,17 @@ class TransitionChecker:
         if not self.use_rejection:
             return np.ones(k, bool), actions
         valid = self.log_density(z_from, z_to) >= self.density_thr
-        if self.use_variance and valid.any():
+        replay_tol = self.replay_tol
+        if replay is not None and not np.any(replay):
+            replay_tol = None
+        if (self.use_variance or replay_tol is not None) and valid.any():
             live = np.flatnonzero(valid)
-            _, var = self.predict(z_from[live], actions[live])
-            valid[live[var > self.variance_thr]] = False
+            mean, var = self.predict(z_from[live], actions[live])
+            bad = np.zeros(len(live), bool)
+            if self.use_variance:
+                bad |= var > self.variance_thr
+            if replay_tol is not None:
+                far = np.linalg.norm(mean - z_to[live], axis=1) > replay_tol
+                bad |= far if replay is None else far & np.asarray(replay, bool)[live]
+            valid[live[bad]] = False
         return valid, actions

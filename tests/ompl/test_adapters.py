@@ -30,7 +30,8 @@ def test_state_space_and_converter_roundtrip(fake):
     assert si.getPropagationStepSize() == 1.0
     assert (si.getMinControlDuration(), si.getMaxControlDuration()) == (1, 1)
     b = space.getBounds()
-    assert np.allclose(b.low, fake.calibration.z_low) and np.allclose(b.high, fake.calibration.z_high)
+    assert np.allclose(b.low, fake.calibration.z_low)
+    assert np.allclose(b.high, fake.calibration.z_high)
     z = fake.embed(np.array([[0.3, -0.2]]))[0]
     s = new_state(si, z)
     assert np.array_equal(read_state(s, 16), z)

@@ -31,3 +31,25 @@ def test_benchmark_runs_elast_and_stock_planners(fake, query, tmp_path, monkeypa
     assert all(r["graph states INTEGER"] == "0" for r in elast)
     lengths = [float(r["solution length REAL"]) for r in elast]
     assert np.all(np.array(lengths) > 0)
+
+
+def test_many_benchmark_runs_do_not_crash_or_grow(fake, query, tmp_path, monkeypatch):
+    """A short version of tests/ompl/benchmark_soak.py (run that one for 1000+ runs)."""
+    import os
+
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    monkeypatch.chdir(tmp_path)
+    cfg = ElastCfg(n_iter=200)
+    rss = []
+    with build_problem(fake, *query, cfg) as prob:
+        for _ in range(3):
+            bm = ot.Benchmark(prob.ss, "soak")
+            bm.addPlanner(ELAST(prob.si, fake, cfg))
+            bm.benchmark(ot.Request(0.05, 4096.0, 40, 0.05, False, False, False))
+            assert len(bm.getRecordedExperimentData().planners[0].runs) == 40
+            del bm
+            rss.append(rss_mb())
+    assert rss[-1] - rss[0] < 3.0

@@ -25,7 +25,8 @@ def test_reaches_the_goal_around_the_wall(fake, planner):
     pos = np.array([env.start] + [i["pos"] for i in res.infos])
     assert pos[:, 1].max() > fake.world.wall_top  # went over the wall's end
     assert not wall_crossed(pos, fake.world)
-    assert res.steps == len(res.actions) == len(res.infos) and len(res.observations) == res.steps + 1
+    assert res.steps == len(res.actions) == len(res.infos)
+    assert len(res.observations) == res.steps + 1
     assert res.latents.shape == (res.steps + 1, 16)
     assert len(res.plans) == len(res.planning_times) >= 1 and res.plan_steps[0] == 0
     if planner == "elast":
@@ -90,3 +91,17 @@ def test_nan_model_raises_clearly():
 def test_for_env_defaults():
     cfg = MPCCfg.for_env("Hammer")
     assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (3, 75, 500)
+
+
+def test_stalling_on_a_waypoint_triggers_a_replan():
+    class Frozen(FakeLatentModel):  # its policy never moves the point
+        def propose_action(self, z, z_next):
+            return np.zeros((len(z), 2), np.float32)
+
+    model = Frozen(n_calibration=4000)
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(-0.2, -0.6))
+    res = run_episode(env, model, env.goal_image(),
+                      MPCCfg(n_replan=50, n_max=12, stall_steps=3, planner=ElastCfg(n_iter=500)))
+    assert not res.success and res.n_stalls >= 2
+    assert any("stalled" in m for m in res.messages)
+    assert len(res.plans) == res.n_stalls + 1

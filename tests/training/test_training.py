@@ -36,6 +36,7 @@ def test_encoder_loss_decreases(dot_data, kind):
     cfg, m = _modules(dot_data, kind)
     if kind == "vae_dyn":
         from dataclasses import replace
+
         from training.models import VAEEncoder
         m["encoder"] = VAEEncoder(replace(cfg.vae, dynamics_weight=1.0), 3, 2)
     enc, norm = m["encoder"], m["normaliser"]
