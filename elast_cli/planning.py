@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import sys
@@ -20,6 +21,19 @@ log = logging.getLogger(__name__)
 #: CLI names -> elast_ompl planner names
 PLANNER_ALIASES = {"elast": "elast", "rrt": "rrt", "est": "est", "kpiece": "kpiece1",
                    "kpiece1": "kpiece1"}
+
+
+def planner_overrides(args) -> dict:
+    """ElastCfg fields set on the command line."""
+    out = {}
+    if getattr(args, "tau_t", None) is not None:
+        out["tau_t"] = args.tau_t
+    if getattr(args, "tau_e", None) is not None:
+        out["tau_e"] = args.tau_e
+    tol = getattr(args, "edge_replay_tol", None)
+    if tol is not None:
+        out["edge_replay_tol"] = None if str(tol).lower() == "none" else float(tol)
+    return out
 
 
 def _planner(name: str) -> str:
@@ -70,7 +84,8 @@ def cmd_plan(args) -> None:
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planner = _planner(args.planner)
-    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True)
+    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
+                  **planner_overrides(args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = envs.make(env_id)
@@ -135,6 +150,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "planning_time_p10_s": float(np.percentile(times, 10)) if len(times) else None,
         "planning_time_p90_s": float(np.percentile(times, 90)) if len(times) else None,
         "n_queries": int(len(times)), "wall_s": time.perf_counter() - t0,
+        "planner_cfg": dataclasses.asdict(cfg.planner),
         "cases": [r.__dict__ for r in rows],
     }
 
@@ -144,7 +160,7 @@ def cmd_evaluate(args) -> None:
     model = load_model(env_id, args.model)
     res = evaluate(env_id, model, _planner(args.planner), args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
-                   progress=not args.quiet)
+                   progress=not args.quiet, **planner_overrides(args))
     res["model"] = args.model or "shipped"
     res["command"] = "elast " + " ".join(sys.argv[1:]) if sys.argv else ""
     if args.json:
@@ -196,6 +212,10 @@ def add_parsers(sub) -> None:
                        help="planner iterations (default: appendix Table 3)")
         p.add_argument("--time-limit", type=float, default=None,
                        help="seconds per planning query, the same for every planner")
+        p.add_argument("--tau-t", type=int, default=None, help="density percentile (1,2,3,5)")
+        p.add_argument("--tau-e", type=int, default=None, help="variance percentile (95,98,99)")
+        p.add_argument("--edge-replay-tol", default=None,
+                       help="executability tolerance of policy edges in d_avg, or 'none'")
 
     p = sub.add_parser("plan", help="one MPC episode, with a picture and a GIF")
     common(p)

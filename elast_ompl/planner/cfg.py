@@ -102,7 +102,7 @@ class ElastCfg:
     goal_radius: float | None = None
     r_neigh_scale: float = 1.5
     r_discard_scale: float = 0.5
-    edge_replay_tol: float | None = 0.5
+    edge_replay_tol: float | None = 0.3
     batch_size: int = 64
     use_rejection: bool = True
     single_model: bool = False
