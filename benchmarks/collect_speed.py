@@ -3,15 +3,9 @@ costs measured in the same run (so the figures compare on a shared machine).
 
     .venv/bin/python benchmarks/collect_speed.py [--env BlockS] [--episodes N] [--keep DIR]
 
-Prints, for example (2 cores shared with other jobs, load average 3.7)::
-
-    env step (16 substeps)      0.298 ms
-    render numpy raster          0.0049 ms
-    render pybullet tiny          0.276 ms
-    reset to a task (rebuild)     2.742 ms
-    collect 1000 x 25 steps      14.1 s   (1.3 MB on disk; 0.563 ms per step all in)
-
-(9.0 s for the collection on a quiet machine.)
+Prints the env step time, the render times (numpy raster, pybullet tiny renderer), the
+reset time and the collection time of 1000 x 25 steps; the measured figures, with the load
+they were taken under, are in docs/ENVIRONMENTS.md.
 """
 
 from __future__ import annotations

@@ -38,23 +38,26 @@ def save_plan_figure(path: str | Path, model, task, episode, title: str = "") ->
         a.set_title(t)
         a.axis("off")
     a = ax[3]
-    if plan is not None and plan.tree is not None and plan.tree.n_nodes > 3:
-        tree = plan.tree
+    if plan is not None and len(plan.latents) + len(episode.latents) > 5:
+        tree = plan.tree if plan.tree is not None and plan.tree.n_nodes > 3 else None
         executed = np.asarray(episode.latents)
-        pts, path_xy, exec_xy = isomap_2d(tree.states, plan.latents, executed)
-        has_parent = tree.parent >= 0
-        for i in np.flatnonzero(has_parent)[:4000]:
-            p = tree.parent[i]
-            a.plot([pts[p, 0], pts[i, 0]], [pts[p, 1], pts[i, 1]], color="#9ab", lw=0.4)
-        a.plot(path_xy[:, 0], path_xy[:, 1], color="tab:orange", lw=2, label="plan")
+        # stock planners expose no tree: fit the projection on the path and the execution
+        fit = tree.states if tree is not None else np.concatenate([plan.latents, executed])
+        pts, path_xy, exec_xy = isomap_2d(fit, plan.latents, executed)
+        if tree is not None:
+            for i in np.flatnonzero(tree.parent >= 0)[:4000]:
+                p = tree.parent[i]
+                a.plot([pts[p, 0], pts[i, 0]], [pts[p, 1], pts[i, 1]], color="#9ab", lw=0.4)
+        a.plot(path_xy[:, 0], path_xy[:, 1], color="tab:orange", lw=2, label="first plan")
         a.plot(exec_xy[:, 0], exec_xy[:, 1], color="tab:red", lw=1, ls="--", label="executed")
         a.scatter(*path_xy[0], c="g", s=40, zorder=3, label="start")
         a.scatter(*path_xy[-1], c="k", marker="*", s=80, zorder=3, label="plan end")
         a.legend(fontsize=7, loc="best")
-        a.set_title(f"tree ({tree.n_nodes} nodes) and path, Isomap; "
-                    f"{'exact' if plan.exact else 'approximate'}", fontsize=9)
+        what = f"tree ({tree.n_nodes} nodes) and path" if tree is not None else "path"
+        a.set_title(f"{what}, Isomap; first plan {'exact' if plan.exact else 'approximate'}",
+                    fontsize=9)
     else:
-        a.text(0.5, 0.5, "no tree to show", ha="center")
+        a.text(0.5, 0.5, "nothing to show", ha="center")
     a.set_xticks([])
     a.set_yticks([])
     res = "success" if episode.success else "failure"

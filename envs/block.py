@@ -77,9 +77,9 @@ class BlockCfg:
     motor_force: float = 1000.0
     """Joint motor force limit: enough to reach the commanded velocity in one substep."""
     goal_tol: float = 0.2
-    """Success radius around the goal (3.2 px, 2/3 of a block width, one and a third max
-    steps): larger and a goal no longer pins the block down; smaller than one step and a
-    controller has to slow down to hit it."""
+    """Success radius around the goal (3.2 px, 2/3 of a block width, 0.8 of a max step per
+    axis): larger and a goal no longer pins the block down; much smaller than a step and a
+    controller has to creep to hit it."""
     max_steps: int | None = None
     """Truncation limit; None takes the environment's appendix Table 6 value."""
     image_size: int = 64

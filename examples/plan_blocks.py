@@ -18,10 +18,10 @@ What it does, step by step:
 It prints something like::
 
     hard BlockS case 0: start (-0.85, -1.81), goal (-1.79, 1.68)
-    first query  elast  : exact, 38 states, cost 40.2, ... 0.31 s
-    first query  rrt    : approximate, ... goal distance 9.1 ...
-    execute      elast  : success in 47 steps (2 plans)
-    execute      rrt    : failure in 100 steps (...)
+    first query  elast  : elast: exact, 45 states, cost 59.95, goal distance 0, 704 nodes, ...
+    first query  rrt    : rrt: approximate, 41 states, ... goal distance 8.614, ...
+    execute      elast  : success in 47 steps (2 plans, 0 approximate, success)
+    execute      rrt    : failure in 100 steps (5 plans, 5 approximate, truncated)
     pictures and GIFs in out/plan_blocks/
 
 ``--test`` shrinks the budgets (for CI): fewer iterations and steps.
@@ -30,6 +30,7 @@ It prints something like::
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,8 @@ def main() -> None:
     ap.add_argument("--out", default="out/plan_blocks")
     ap.add_argument("--test", action="store_true", help="small budgets, for CI")
     args = ap.parse_args()
+    # approximate replans are counted in the summary line below instead of logged per step
+    logging.getLogger("elast_ompl").setLevel(logging.ERROR)
 
     model = load_bundle(args.model or default_model_path("elast/BlockS-v0"), env_id="BlockS")
     cfg = MPCCfg.for_env("BlockS", seed=args.seed)
@@ -88,7 +91,7 @@ def main() -> None:
             ep = execute(env, model, task, name, cfg)
             verdict = "success" if ep.success else "failure"
             print(f"execute      {name:<7}: {verdict} in {ep.steps} steps "
-                  f"({len(ep.plans)} plans, {ep.end_reason})")
+                  f"({len(ep.plans)} plans, {ep.n_approximate} approximate, {ep.end_reason})")
             save_plan_figure(out / f"plan_{name}.png", model, task, ep,
                              title=f"BlockS hard case {args.seed}, {name}")
             save_episode_gif(out / f"episode_{name}.gif", ep.observations, task.goal_image)

@@ -1,24 +1,76 @@
-"""Fixed-radius neighbour queries over the tree's latents: a hash grid on a projection.
+"""Fixed-radius neighbour queries over the tree's latents.
 
-Points are projected onto P orthonormal axes: the tree's principal axes, refitted whenever
-the tree has doubled since the last fit; P counts the axes along which the tree spans at
-least 3 cells (at least 2, at most ``index_dims``). An orthonormal projection
-is a contraction, so every point within r of a query lies in the 3**P grid cells (cell
-side >= r) around the query's cell: the grid yields a superset, and exact latent distances
-then filter it. The cells are packed into sorted int64 keys with the last axis in the low
-bits, so the 3 cells adjacent along it form one contiguous key range: a query costs
-3**(P-1) binary searches, all vectorised over the queries.
+Two regimes, chosen by the number of indexed points N:
 
-Cost: a query batch is O(Q * (3**(P-1) log N + candidates)); an insertion batch is an
-O(N) memmove into the sorted arrays (cheap: contiguous); a refit is O(N log N) and happens
-O(log N) times. Below ``min_fit`` points everything is brute force.
+* N < ``min_fit`` (default 4096): a dense, matrix-product screen. Each point p is stored
+  centred (on the first point) and augmented as [p, -|p|^2 / 2], so one float32 product
+  ``[q, 1] @ P^T`` gives q.p - |p|^2/2 for every (query, point) pair and
+  |q - p|^2 = |q|^2 - 2 (q.p - |p|^2/2). A tolerance band (``_TOL`` relative to
+  |q|^2 + max |p|^2, far above float32 round-off) makes the screen a superset: candidates
+  within the radius plus the band are then measured exactly (float32 differences, the same
+  formula as the grid). For ``query_discard`` a query whose screened distance is below
+  r_close minus the band is certainly within r_close of a point and needs no exact work at
+  all; only the others (in ELAST about 1 in 8: most candidates are discarded) get exact
+  neighbour lists. Cost: one (Q, D+1) x (D+1, N) product and one max over it; no Python
+  per point, no index maintenance beyond writing the new rows.
+* N >= ``min_fit``: a hash grid (cell = r_neigh) on a projection onto the tree's principal
+  axes, refitted whenever the tree has doubled since the last fit; P counts the axes along
+  which the tree spans at least 3 cells (at least 2, at most ``index_dims``). An orthonormal
+  projection is a contraction, so every point within r of a query lies in the 3**P grid
+  cells (cell side >= r) around the query's cell: the grid yields a superset, and exact
+  latent distances then filter it. The cells are packed into sorted int64 keys with the
+  last axis in the low bits, so the 3 cells adjacent along it form one contiguous key range:
+  a query costs 3**(P-1) binary searches, all vectorised over the queries. An insertion
+  batch is an O(N) memmove into the sorted arrays; a refit is O(N log N), O(log N) times.
+
+Both regimes return the same pairs (exact distances, the same float32 formula), sorted by
+(query, point index). BLAS: the dense product is split into pieces of at most
+``_BLAS_SINGLE_MNK`` multiply-adds, OpenBLAS's single-thread size, unless BLAS is known to
+run one thread (a 2-thread sgemm on a busy 2-core machine can cost 100x more, DESIGN.md).
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 __all__ = ["RadiusIndex"]
+
+# OpenBLAS runs a gemm of m*n*k <= 65536 * GEMM_MULTITHREAD_THRESHOLD (4) on one thread.
+_BLAS_SINGLE_MNK = 262144
+# Relative tolerance of the dense screen: float32 products of D <= 64 terms err by at most
+# about D * 1.2e-7 of |q|^2 + |p|^2; 3e-5 is a safe margin above that.
+_TOL = 3e-5
+_blas_threads: int | None = None
+
+
+def _blas_is_single_threaded() -> bool:
+    """True if numpy's BLAS is known to run one thread (checked once per process)."""
+    global _blas_threads
+    if _blas_threads is None:
+        n = None
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            v = os.environ.get(var)
+            if v is not None:
+                try:
+                    n = int(v)
+                except ValueError:
+                    pass
+                break
+        if n is None:
+            try:
+                from threadpoolctl import threadpool_info
+                n = max((int(i.get("num_threads") or 1) for i in threadpool_info()
+                         if i.get("user_api") == "blas"), default=1)
+            except Exception:  # noqa: BLE001 - unknown: assume several threads
+                n = 2
+        _blas_threads = n
+    return _blas_threads <= 1
+
+
+_E = np.zeros(0, np.int64)
+_EF = np.zeros(0, np.float32)
 
 
 class RadiusIndex:
@@ -26,19 +78,25 @@ class RadiusIndex:
 
     Args:
         cell: grid cell side; queries must use r <= cell.
-        proj_dims: the most grid dimensions P (chosen at each fit), 0 for brute force.
-        min_fit: number of points below which queries are brute force.
+        proj_dims: the most grid dimensions P (chosen at each fit), 0 for the dense screen
+            at every size.
+        min_fit: number of points from which the grid replaces the dense screen.
         seed: for the subsample used to fit the projection.
     """
 
-    def __init__(self, cell: float, proj_dims: int = 4, min_fit: int = 128, seed: int = 0):
+    def __init__(self, cell: float, proj_dims: int = 4, min_fit: int = 4096, seed: int = 0):
         self.cell = float(cell)
         self.proj_dims = int(proj_dims)
         self.min_fit = int(min_fit)
         self.n = 0
         self._rng = np.random.default_rng(seed)
+        # dense screen
+        self._centre: np.ndarray | None = None
+        self._aug = np.zeros((0, 1), np.float32)  # rows [p - centre, -|p - centre|^2 / 2]
+        self._max_sq = 0.0
+        # grid
         self._fitted_n = 0  # number of points when the projection was last fitted
-        self._w: np.ndarray | None = None  # (P, D) projection
+        self._w: np.ndarray | None = None  # (D, P) projection, None while dense
         self._keys = np.zeros(0, np.int64)  # sorted cell keys of the indexed points
         self._ids = np.zeros(0, np.int64)  # point index of each key
         self._proj = np.zeros((0, 1), np.float32)  # projected points
@@ -55,38 +113,61 @@ class RadiusIndex:
                                axis=-1).reshape(-1, p - 1).astype(np.int64)
                       if p > 1 else np.zeros((1, 0), np.int64))
 
+    @property
+    def uses_grid(self) -> bool:
+        return self._w is not None
+
     # --- building ---------------------------------------------------------------------
     def add(self, points: np.ndarray, n_total: int) -> None:
         """Index points ``self.n .. n_total-1`` of ``points`` (the tree's state array)."""
         if n_total <= self.n:
             return
-        if self.proj_dims == 0 or n_total < self.min_fit:
-            self.n = n_total
-            return
-        if self._w is None or n_total >= 2 * self._fitted_n:
+        if self._w is None and (self.proj_dims == 0 or n_total < self.min_fit):
+            self._add_dense(points, n_total)
+        elif self._w is None or n_total >= 2 * self._fitted_n:
             self._fit(points[:n_total])
+            self._aug = np.zeros((0, 1), np.float32)  # the dense screen is not used again
         else:
-            proj = self._project(points[self.n:n_total])
-            if n_total > self._proj.shape[0]:
-                grown = np.zeros((max(2 * self._proj.shape[0], n_total), self._proj.shape[1]),
-                                 np.float32)
-                grown[: self.n] = self._proj[: self.n]
-                self._proj = grown
-            self._proj[self.n:n_total] = proj
-            new_keys = self._pack(self._cells_of(proj))
-            order = np.argsort(new_keys, kind="stable")
-            new_keys = new_keys[order]
-            # merge the sorted new keys in (np.insert without its Python overhead)
-            k = new_keys.size
-            dest = np.searchsorted(self._keys, new_keys, side="right") + np.arange(k)
-            old = np.ones(self._keys.size + k, bool)
-            old[dest] = False
-            keys = np.empty(old.size, np.int64)
-            ids = np.empty(old.size, np.int64)
-            keys[old], keys[dest] = self._keys, new_keys
-            ids[old], ids[dest] = self._ids, np.arange(self.n, n_total)[order]
-            self._keys, self._ids = keys, ids
+            self._add_grid(points, n_total)
         self.n = n_total
+
+    def _add_dense(self, points: np.ndarray, n_total: int) -> None:
+        d = points.shape[1]
+        if self._centre is None:
+            self._centre = np.array(points[0], np.float32)
+        if n_total > self._aug.shape[0]:
+            grown = np.zeros((max(2 * self._aug.shape[0], n_total, 64), d + 1), np.float32)
+            grown[: self.n] = self._aug[: self.n]
+            self._aug = grown
+        rows = self._aug[self.n:n_total]
+        np.subtract(points[self.n:n_total], self._centre, out=rows[:, :d])
+        sq = np.einsum("ij,ij->i", rows[:, :d], rows[:, :d])
+        rows[:, d] = sq * np.float32(-0.5)
+        m = float(sq.max())
+        if m > self._max_sq:
+            self._max_sq = m
+
+    def _add_grid(self, points: np.ndarray, n_total: int) -> None:
+        proj = self._project(points[self.n:n_total])
+        if n_total > self._proj.shape[0]:
+            grown = np.zeros((max(2 * self._proj.shape[0], n_total), self._proj.shape[1]),
+                             np.float32)
+            grown[: self.n] = self._proj[: self.n]
+            self._proj = grown
+        self._proj[self.n:n_total] = proj
+        new_keys = self._pack(self._cells_of(proj))
+        order = np.argsort(new_keys, kind="stable")
+        new_keys = new_keys[order]
+        # merge the sorted new keys in (np.insert without its Python overhead)
+        k = new_keys.size
+        dest = np.searchsorted(self._keys, new_keys, side="right") + np.arange(k)
+        old = np.ones(self._keys.size + k, bool)
+        old[dest] = False
+        keys = np.empty(old.size, np.int64)
+        ids = np.empty(old.size, np.int64)
+        keys[old], keys[dest] = self._keys, new_keys
+        ids[old], ids[dest] = self._ids, np.arange(self.n, n_total)[order]
+        self._keys, self._ids = keys, ids
 
     def _fit(self, pts: np.ndarray) -> None:
         n, d = pts.shape
@@ -137,16 +218,102 @@ class RadiusIndex:
 
         Returns:
             owner (E,) int64 query row, ids (E,) int64 point index, dist (E,) float32;
-            sorted by owner.
+            sorted by owner, then by point index.
         """
-        if r > self.cell * (1 + 1e-9):
-            raise ValueError(f"radius {r} exceeds the grid cell {self.cell}")
+        self._check_radius(r)
+        if q.shape[0] == 0 or self.n == 0:
+            return _E, _E, _EF
+        if self._w is None:
+            _, owner, ids, dist = self._dense(points, q, r, None)
+            return owner, ids, dist
+        owner, ids, dist = self._grid(points, q, r)
+        return self._sorted(owner, ids, dist)
+
+    def query_discard(self, points: np.ndarray, q: np.ndarray, r_close: float, r: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Which queries lie within r_close of a point, and the neighbours of the others.
+
+        Args:
+            points, q, r: as in ``query``; r_close <= r.
+
+        Returns:
+            close (Q,) bool: some point lies at distance < r_close (float32 distances, as
+                ``query`` returns them); owner, ids, dist: ``query``'s pairs within r, for
+                the rows that are not close only, sorted by owner, then by point index.
+        """
+        self._check_radius(r)
         nq = q.shape[0]
         if nq == 0 or self.n == 0:
-            e = np.zeros(0, np.int64)
-            return e, e, np.zeros(0, np.float32)
+            return np.zeros(nq, bool), _E, _E, _EF
         if self._w is None:
-            return self._brute(points[: self.n], q, r, np.arange(self.n))
+            return self._dense(points, q, r, r_close)
+        owner, ids, dist = self._grid(points, q, r)
+        close = np.zeros(nq, bool)
+        close[owner[dist < r_close]] = True
+        m = ~close[owner]
+        owner, ids, dist = self._sorted(owner[m], ids[m], dist[m])
+        return close, owner, ids, dist
+
+    def _check_radius(self, r: float) -> None:
+        if r > self.cell * (1 + 1e-9):
+            raise ValueError(f"radius {r} exceeds the grid cell {self.cell}")
+
+    @staticmethod
+    def _sorted(owner, ids, dist):
+        if owner.size > 1:
+            order = np.lexsort((ids, owner))
+            return owner[order], ids[order], dist[order]
+        return owner, ids, dist
+
+    def _gram(self, qa: np.ndarray) -> np.ndarray:
+        """(Q, D+1) augmented queries -> (Q, N) float32 q.p - |p|^2 / 2 (centred)."""
+        aug = self._aug[: self.n]
+        nq, k = qa.shape
+        if nq * self.n * k <= _BLAS_SINGLE_MNK or _blas_is_single_threaded():
+            return qa @ aug.T
+        g = np.empty((nq, self.n), np.float32)
+        step = max(1, _BLAS_SINGLE_MNK // (nq * k))
+        for s in range(0, self.n, step):
+            g[:, s:s + step] = qa @ aug[s:s + step].T
+        return g
+
+    def _dense(self, points: np.ndarray, q: np.ndarray, r: float, r_close: float | None
+               ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+        nq, d = q.shape
+        qa = np.empty((nq, d + 1), np.float32)
+        qc = np.subtract(q, self._centre, out=qa[:, :d])
+        qa[:, d] = 1.0
+        sq = np.einsum("ij,ij->i", qc, qc)
+        g = self._gram(qa)  # |q - p|^2 = sq - 2 g
+        # tolerance band (Python-float scalars keep the arithmetic in float32)
+        tol = sq * _TOL + self._max_sq * _TOL
+        close = None
+        rows = None
+        if r_close is not None:
+            # certainly within r_close: sq - 2 max(g) < r_close^2 - tol
+            close = g.max(axis=1) > (sq + tol - r_close * r_close) * 0.5
+            if close.all():
+                return close, _E, _E, _EF
+            if close.any():
+                rows = (~close).nonzero()[0]
+                g, sq, tol = g.take(rows, 0), sq.take(rows), tol.take(rows)
+        # candidates: sq - 2 g <= r^2 + tol
+        o, ids = (g >= ((sq - tol - r * r) * 0.5)[:, None]).nonzero()
+        owner = o if rows is None else rows.take(o)
+        diff = points.take(ids, 0) - q.take(owner, 0)
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        keep = (d2 <= r * r).nonzero()[0]
+        owner, ids, dist = owner.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
+        if close is not None:
+            near = dist < r_close
+            if near.any():
+                close[owner[near]] = True
+                m = ~close.take(owner)
+                owner, ids, dist = owner[m], ids[m], dist[m]
+        return close, owner, ids, dist
+
+    def _grid(self, points: np.ndarray, q: np.ndarray, r: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         qp = self._project(q)
         owner, ids = self._grid_candidates(qp)
         n_cand = owner.size
@@ -176,28 +343,7 @@ class RadiusIndex:
         counts = stop - start
         total = int(counts.sum())
         if total == 0:
-            e = np.zeros(0, np.int64)
-            return e, e
+            return _E, _E
         owner = np.repeat(np.arange(qp.shape[0]), counts.reshape(base.shape).sum(axis=1))
         pos = np.arange(total) + np.repeat(start - (np.cumsum(counts) - counts), counts)
         return owner, self._ids[pos]
-
-    @staticmethod
-    def _brute(pts: np.ndarray, q: np.ndarray, r: float, ids: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if q.shape[0] * pts.shape[0] <= 65536:
-            diff = q[:, None, :] - pts[None, :, :]
-            d2 = np.einsum("ijk,ijk->ij", diff, diff)
-            owner, col = np.nonzero(d2 <= r * r)
-            dist = np.sqrt(d2[owner, col])
-            return owner.astype(np.int64), ids[col].astype(np.int64), dist.astype(np.float32)
-        # expanded |q - p|^2 in float64 (float32 loses too much for far-off latents), with
-        # c_einsum rather than BLAS (see _project); survivors are recomputed exactly
-        q64, p64 = q.astype(np.float64), pts.astype(np.float64)
-        d2 = (np.einsum("ij,ij->i", q64, q64)[:, None] + np.einsum("ij,ij->i", p64, p64)[None]
-              - 2.0 * np.einsum("ik,jk->ij", q64, p64))
-        owner, col = np.nonzero(d2 <= r * r * (1 + 1e-6) + 1e-9)
-        diff = pts[col] - q[owner]
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        keep = dist <= r
-        return owner[keep].astype(np.int64), ids[col[keep]].astype(np.int64), dist[keep]

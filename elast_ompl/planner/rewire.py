@@ -54,14 +54,14 @@ def screen_edges(cost: np.ndarray, n0: int, init_cost: np.ndarray, exp_parent: n
         pair_k, pair_j, pair_d: (E,) neighbour pairs; j >= n0 are new nodes of the batch
             inserted before k (j = n0 + k' with k' < k).
     """
-    is_new = pair_j >= n0
-    c_j = np.where(is_new, init_cost[np.where(is_new, pair_j - n0, 0)],
-                   cost[np.where(is_new, 0, pair_j)])
+    # cost of j: the tree's for old nodes, the propagated one for new nodes (j = n0 + k')
+    c_j = np.concatenate((cost[:n0], init_cost)).take(pair_j)
     via_j = c_j + pair_d
-    cp = (pair_j != exp_parent[pair_k]) & (via_j < init_cost[pair_k] - eps)
+    init_k = init_cost.take(pair_k)
+    cp = (pair_j != exp_parent.take(pair_k)) & (via_j < init_k - eps)
     lowest = init_cost.copy()
     np.minimum.at(lowest, pair_k, via_j)
-    rw = lowest[pair_k] + pair_d < c_j - eps
+    rw = lowest.take(pair_k) + pair_d < c_j - eps
     return EdgeScreen(cp=cp, rw=rw)
 
 

@@ -89,8 +89,8 @@ def _keep_rows(cand: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray
         return cand, pairs
     row = np.cumsum(keep) - 1
     owner, ids, dist = pairs
-    m = keep[owner]
-    return cand[keep], (row[owner[m]], ids[m], dist[m])
+    m = keep.take(owner)
+    return cand[keep], (row.take(owner[m]), ids[m], dist[m])
 
 
 class ElastSearch:
@@ -121,6 +121,10 @@ class ElastSearch:
         self.goal_radius = float(radius) if radius is not None else self.r_neigh
         self.eps = 1e-7 * self.r_neigh  # a cost must drop by more than this to count
         self.rng = np.random.default_rng(cfg.seed)
+        # rng.uniform(low, high) is low + (high - low) * rng.random(): the same stream and
+        # values, without uniform's per-call broadcasting overhead
+        self._act_low = ck.action_low.astype(np.float64)
+        self._act_range = ck.action_high.astype(np.float64) - self._act_low
         cap = min(int(cfg.n_iter) + 1, 4096)
         self.tree = Tree(self.dim, self.action_dim, capacity=cap)
         self.selector = NodeSelector(self.z_goal, cfg.p_uniform, cfg.p_sparse, cfg.p_goal, cap)
@@ -135,6 +139,8 @@ class ElastSearch:
         self.goal_nodes: list[int] = []
         self.goal_len: list[float] = []
         self.goal_action: list[np.ndarray] = []
+        self._goal_arr = _E  # goal_nodes and goal_len as arrays (best_goal, every batch)
+        self._goal_len_arr = np.zeros(0, np.float64)
         self.lower_bound = float(np.linalg.norm(self.z_goal - self.z_start))
         self.trivial = self.lower_bound <= SAME_STATE_ATOL
         self.time_s = 0.0
@@ -161,8 +167,8 @@ class ElastSearch:
         """One batch of ``b`` candidate expansions."""
         n0 = self.tree.n
         parents = self.select_node(b)
-        actions = self.rng.uniform(self.checker.action_low, self.checker.action_high,
-                                   (b, self.action_dim)).astype(np.float32)
+        u = self.rng.random((b, self.action_dim))  # = rng.uniform(low, high, (b, A))
+        actions = (self._act_low + self._act_range * u).astype(np.float32)
         z_new, ok = self.expand(parents, actions)
         self.n_iter_done += b
         cand, near = self.discard_close(z_new, ok)
@@ -170,7 +176,7 @@ class ElastSearch:
         kept, pairs = self.discard_within_batch(z_new, cand, near)
         if kept.size == 0:
             return
-        self.insert(n0, z_new[kept], parents[kept], actions[kept], pairs)
+        self.insert(n0, z_new.take(kept, 0), parents.take(kept), actions.take(kept, 0), pairs)
         self.index.add(self.tree.states, self.tree.n)
 
     # --- one helper per step of the method --------------------------------------------
@@ -182,10 +188,10 @@ class ElastSearch:
     def expand(self, parents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps 2-3a: propagate with the ensemble mean; reject out-of-bounds and
         high-variance successors (both come free with the prediction)."""
-        exp = self.checker.propagate(self.tree.states[parents], actions)
-        counts = np.bincount(exp.reason, minlength=4)
-        self.n_rejected[REJECT_BOUNDS] += int(counts[REJECT_BOUNDS])
-        self.n_rejected[REJECT_VARIANCE] += int(counts[REJECT_VARIANCE])
+        exp = self.checker.propagate(self.tree.states.take(parents, 0), actions)
+        counts = np.bincount(exp.reason, minlength=4).tolist()
+        self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
+        self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
         return exp.z_next, exp.valid
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
@@ -197,14 +203,20 @@ class ElastSearch:
             near: their tree neighbours within r_neigh as (row into cand, node, distance),
                 sorted by row.
         """
-        cand = np.flatnonzero(ok)
+        cand = ok.nonzero()[0]
         if cand.size == 0:
             return cand, _NO_PAIRS
-        owner, ids, dist = self.index.query(self.tree.states, z_new[cand], self.r_neigh)
-        close = np.zeros(cand.size, bool)
-        close[owner[dist < self.r_discard]] = True
-        self.n_discarded += int(close.sum())
-        return _keep_rows(cand, (owner, ids, dist), ~close)
+        # one index call: which candidates lie within r_discard of a node, and the
+        # neighbours within r_neigh of the others only (most candidates are discarded)
+        close, owner, ids, dist = self.index.query_discard(
+            self.tree.states, z_new.take(cand, 0), self.r_discard, self.r_neigh)
+        n_close = int(np.count_nonzero(close))
+        if n_close == 0:
+            return cand, (owner, ids, dist)
+        self.n_discarded += n_close
+        keep = ~close
+        row = np.cumsum(keep) - 1
+        return cand[keep], (row.take(owner), ids, dist)
 
     def reject_improbable(self, parents: np.ndarray, z_new: np.ndarray, cand: np.ndarray,
                           near: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -215,8 +227,12 @@ class ElastSearch:
         inserted."""
         if cand.size == 0:
             return cand, near
-        ok = self.checker.density_ok(self.tree.states[parents[cand]], z_new[cand])
-        self.n_rejected[REJECT_DENSITY] += int(cand.size - ok.sum())
+        ok = self.checker.density_ok(self.tree.states.take(parents.take(cand), 0),
+                                     z_new.take(cand, 0))
+        n_bad = cand.size - int(np.count_nonzero(ok))
+        if n_bad == 0:
+            return cand, near
+        self.n_rejected[REJECT_DENSITY] += n_bad
         return _keep_rows(cand, near, ok)
 
     def discard_within_batch(self, z_new: np.ndarray, cand: np.ndarray,
@@ -232,33 +248,37 @@ class ElastSearch:
                 appear as j only for k' > k, so each pair is listed once).
         """
         s = cand.size
-        if s == 0:
-            return cand, _NO_PAIRS
+        if s <= 1:  # no pair within the batch
+            return cand, (near if s else _NO_PAIRS)
         n0 = self.tree.n
-        zs = z_new[cand].astype(np.float64)
-        zs -= zs.mean(axis=0)  # centred: the expanded form below stays precise
-        sq = np.einsum("ij,ij->i", zs, zs)
+        zs = z_new.take(cand, 0).astype(np.float64)
+        zs -= np.add.reduce(zs, axis=0) / s  # centred (= zs.mean(axis=0)): the expanded
+        sq = np.einsum("ij,ij->i", zs, zs)   # form below stays precise
         d2 = sq[:, None] + sq[None, :] - 2.0 * (zs @ zs.T)  # small: single-threaded BLAS
         low = self._strict_lower[:s, :s]
-        close = (d2 < self.r_discard ** 2) & low
-        keep = np.ones(s, bool)
-        if close.any():
-            for i in np.flatnonzero(close.any(axis=1)):
-                if (close[i, :i] & keep[:i]).any():
-                    keep[i] = False
-            self.n_discarded += int(s - keep.sum())
-            cand, near = _keep_rows(cand, near, keep)
-            kept = np.flatnonzero(keep)
-            d2 = d2[np.ix_(kept, kept)]
-            low = low[: kept.size, : kept.size]
+        ci, cj = ((d2 < self.r_discard ** 2) & low).nonzero()
+        if ci.size:
+            # row-major pairs (i, j < i): candidate i goes if an earlier kept j is close
+            keep_l = [True] * s
+            for i, j in zip(ci.tolist(), cj.tolist()):
+                if keep_l[i] and keep_l[j]:
+                    keep_l[i] = False
+            n_keep = sum(keep_l)
+            if n_keep < s:
+                keep = np.array(keep_l)
+                self.n_discarded += s - n_keep
+                cand, near = _keep_rows(cand, near, keep)
+                kept = keep.nonzero()[0]
+                d2 = d2.take(kept, 0).take(kept, 1)
+                low = low[:n_keep, :n_keep]
         pk, pj, pd = near
-        kk, jj = np.nonzero((d2 <= self.r_neigh ** 2) & low)
+        kk, jj = ((d2 <= self.r_neigh ** 2) & low).nonzero()
         if kk.size:
             pk = np.concatenate([pk, kk])
             pj = np.concatenate([pj, n0 + jj])
             pd = np.concatenate([pd, np.sqrt(np.maximum(d2[kk, jj], 0.0)).astype(np.float32)])
             order = np.argsort(pk, kind="stable")
-            pk, pj, pd = pk[order], pj[order], pd[order]
+            pk, pj, pd = pk.take(order), pj.take(order), pd.take(order)
         return cand, (pk, pj, pd)
 
     def insert(self, n0: int, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
@@ -268,66 +288,87 @@ class ElastSearch:
         tree, ck, eps = self.tree, self.checker, self.eps
         pk, pj, pd = pairs
         k_n = zk.shape[0]
-        diff = zk - tree.states[exp_parent]
+        tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
+        states = tree.states
+        diff = zk - states.take(exp_parent, 0)
         d_exp = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
         diff = zk - self.z_goal
         d_goal = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
-        near_goal = np.flatnonzero(d_goal <= self.goal_radius)
-        z_from, z_to = [zk[near_goal]], [np.repeat(self.z_goal[None], near_goal.size, axis=0)]
+        near_goal = (d_goal <= self.goal_radius).nonzero()[0]
+        n_goal = near_goal.size
         cp = rw = _E
         if self.cfg.rewire and pk.size:
-            init_cost = tree.cost[exp_parent] + d_exp
+            init_cost = tree.cost.take(exp_parent) + d_exp
             scr = screen_edges(tree.cost, n0, init_cost, exp_parent, pk, pj, pd, eps)
-            cp, rw = np.flatnonzero(scr.cp), np.flatnonzero(scr.rw)
-            if cp.size or rw.size:
-                z_j = tree.states[np.minimum(pj, n0 - 1)]
-                new_j = pj >= n0
-                z_j[new_j] = zk[pj[new_j] - n0]
-                z_from += [z_j[cp], zk[pk[rw]]]
-                z_to += [zk[pk[cp]], z_j[rw]]
-        n_goal = near_goal.size
-        if len(z_from) > 1 or n_goal:
-            zf_all = np.concatenate(z_from)
-            replay = np.ones(len(zf_all), bool)
+            cp, rw = scr.cp.nonzero()[0], scr.rw.nonzero()[0]
+        n_cp = cp.size
+        if n_goal or n_cp or rw.size:
+            # rows n0.. of tree.states are free until the nodes are added: put the new
+            # nodes (at their final rows) and z_goal there, so every edge end is a row
+            states[n0:n0 + k_n] = zk
+            g_row = n0 + k_n
+            states[g_row] = self.z_goal
+            if n_goal:
+                src = np.concatenate((near_goal + n0, pj.take(cp), pk.take(rw) + n0))
+                dst = np.concatenate((np.full(n_goal, g_row), pk.take(cp) + n0, pj.take(rw)))
+            else:
+                src = np.concatenate((pj.take(cp), pk.take(rw) + n0))
+                dst = np.concatenate((pk.take(cp) + n0, pj.take(rw)))
+            replay = np.ones(src.size, bool)
             replay[:n_goal] = False  # goal edges: the paper's tests only (see connect_goal)
-            valid, edge_act = ck.check_edges(zf_all, np.concatenate(z_to), replay=replay)
+            valid, edge_act = ck.check_edges(states.take(src, 0), states.take(dst, 0),
+                                             replay=replay)
             self.n_edge_checks += int(valid.size)
         else:
             valid, edge_act = _NO_EDGES
-        cp_ok = valid[n_goal: n_goal + cp.size]
-        rw_ok = valid[n_goal + cp.size:]
-        if not (cp_ok.any() or rw_ok.any()):
-            # nothing to choose or rewire: every node keeps its propagated parent
+        cp_ok = valid[n_goal: n_goal + n_cp]
+        rw_ok = valid[n_goal + n_cp:]
+        if cp_ok.any() or rw_ok.any():
+            self._insert_sequential(zk, exp_parent, actions, d_exp, pk, pj, pd, cp[cp_ok],
+                                    edge_act[n_goal: n_goal + n_cp][cp_ok], rw[rw_ok],
+                                    edge_act[n_goal + n_cp:][rw_ok])
+        else:  # nothing to choose or rewire: every node keeps its propagated parent
             tree.add_many(zk, exp_parent, actions, EdgeKind.PROPAGATED, d_exp)
-        else:
-            cp_sel, rw_sel = cp[cp_ok], rw[rw_ok]
-            cp_act = edge_act[n_goal: n_goal + cp.size][cp_ok]
-            rw_act = edge_act[n_goal + cp.size:][rw_ok]
-            cp_rows = np.searchsorted(pk[cp_sel], np.arange(k_n + 1)).tolist()
-            rw_rows = np.searchsorted(pk[rw_sel], np.arange(k_n + 1)).tolist()
-            cp_j, cp_d = pj[cp_sel].tolist(), pd[cp_sel].astype(np.float64).tolist()
-            rw_j, rw_d = pj[rw_sel].tolist(), pd[rw_sel].astype(np.float64).tolist()
-            parents, lengths = exp_parent.tolist(), d_exp.tolist()
-            for k in range(k_n):
-                a0, a1 = cp_rows[k], cp_rows[k + 1]
-                if a1 > a0:
-                    parent, elen, act, kind = choose_parent(
-                        tree, parents[k], lengths[k], actions[k],
-                        cp_j[a0:a1], cp_d[a0:a1], cp_act[a0:a1], eps)
-                else:
-                    parent, elen, act, kind = (parents[k], lengths[k], actions[k],
-                                               EdgeKind.PROPAGATED)
-                i = tree.add(zk[k], parent, act, kind, elen)
-                b0, b1 = rw_rows[k], rw_rows[k + 1]
-                if b1 > b0:
-                    self.n_rewired += rewire(tree, i, rw_j[b0:b1], rw_d[b0:b1],
-                                             rw_act[b0:b1], eps)
         self.selector.add_nodes(zk, n0 + pk, pj, d_goal)
         g_ok = valid[:n_goal]
-        for k, a in zip(near_goal[g_ok].tolist(), edge_act[:n_goal][g_ok]):
-            self.goal_nodes.append(n0 + k)
-            self.goal_len.append(float(d_goal[k]))
-            self.goal_action.append(a)
+        if g_ok.any():
+            for k, a in zip(near_goal[g_ok].tolist(), edge_act[:n_goal][g_ok]):
+                self.goal_nodes.append(n0 + k)
+                self.goal_len.append(float(d_goal[k]))
+                self.goal_action.append(a)
+
+    def _insert_sequential(self, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
+                           d_exp: np.ndarray, pk: np.ndarray, pj: np.ndarray, pd: np.ndarray,
+                           cp_sel: np.ndarray, cp_act: np.ndarray,
+                           rw_sel: np.ndarray, rw_act: np.ndarray) -> None:
+        """Add the K new nodes one at a time in insertion order, each with choose-parent
+        over its valid parent candidates ``cp_sel`` and rewiring over its valid rewire
+        candidates ``rw_sel`` (indices into the pairs, sorted by new node), with the
+        current costs."""
+        tree, eps = self.tree, self.eps
+        cp_k, cp_j = pk.take(cp_sel).tolist(), pj.take(cp_sel).tolist()
+        cp_d = pd.take(cp_sel).astype(np.float64).tolist()
+        rw_k, rw_j = pk.take(rw_sel).tolist(), pj.take(rw_sel).tolist()
+        rw_d = pd.take(rw_sel).astype(np.float64).tolist()
+        parents, lengths = exp_parent.tolist(), d_exp.tolist()
+        na, nb = len(cp_k), len(rw_k)
+        ia = ib = 0
+        for k in range(zk.shape[0]):
+            if ia < na and cp_k[ia] == k:
+                a0 = ia
+                while ia < na and cp_k[ia] == k:
+                    ia += 1
+                parent, elen, act, kind = choose_parent(
+                    tree, parents[k], lengths[k], actions[k], cp_j[a0:ia], cp_d[a0:ia],
+                    cp_act[a0:ia], eps)
+            else:
+                parent, elen, act, kind = parents[k], lengths[k], actions[k], EdgeKind.PROPAGATED
+            i = tree.add(zk[k], parent, act, kind, elen)
+            if ib < nb and rw_k[ib] == k:
+                b0 = ib
+                while ib < nb and rw_k[ib] == k:
+                    ib += 1
+                self.n_rewired += rewire(tree, i, rw_j[b0:ib], rw_d[b0:ib], rw_act[b0:ib], eps)
 
     def connect_goal(self, nodes: np.ndarray) -> None:
         """Step 5 for given nodes (the root): record those within the goal radius whose edge
@@ -353,7 +394,10 @@ class ElastSearch:
         """(index into goal_nodes, total cost) of the cheapest exact solution, or (-1, inf)."""
         if not self.goal_nodes:
             return -1, np.inf
-        total = self.tree.cost[self.goal_nodes] + np.asarray(self.goal_len)
+        if self._goal_arr.size != len(self.goal_nodes):
+            self._goal_arr = np.asarray(self.goal_nodes, np.int64)
+            self._goal_len_arr = np.asarray(self.goal_len, np.float64)
+        total = self.tree.cost.take(self._goal_arr) + self._goal_len_arr
         i = int(np.argmin(total))
         return i, float(total[i])
 

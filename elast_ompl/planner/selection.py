@@ -63,29 +63,37 @@ class NodeSelector:
         lo, hi = self.n, self.n + k
         self._reserve(hi)
         self.count[lo:hi] = 1
-        np.add.at(self.count, pair_a, 1)
-        np.add.at(self.count, pair_b, 1)
+        if pair_a.size:
+            np.add.at(self.count, np.concatenate((pair_a, pair_b)), 1)
         d = (np.linalg.norm(states - self.z_goal, axis=1) if goal_dist is None
              else np.asarray(goal_dist, np.float64))
         self.goal_dist[lo:hi] = d
-        j = int(np.argmin(d))
+        j = int(d.argmin())
         if d[j] < self.closest_dist:
             self.closest, self.closest_dist = lo + j, float(d[j])
         self.n = hi
 
     def select(self, rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Draw ``k`` nodes from the current tree; returns (nodes (k,) int64, modes (k,) int8)."""
+        """Draw ``k`` nodes from the current tree; returns (nodes (k,) int64, modes (k,) int8).
+
+        Random stream: ``rng.random(k)`` for the modes, then ``rng.integers`` for the
+        uniform draws and ``rng.random`` for the sparse ones.
+        """
         u = rng.random(k)
-        modes = (u >= self.cum[0]).astype(np.int8) + (u >= self.cum[1])
+        modes = np.searchsorted(self.cum, u, side="right")  # 0 uniform, 1 sparse, 2 goal
+        counts = np.bincount(modes, minlength=3)
+        self.mode_counts += counts
+        nu, ns, ng = counts.tolist()
+        n = self.n
+        if nu == k:
+            return rng.integers(0, n, nu), modes.astype(np.int8)
         nodes = np.empty(k, np.int64)
-        m_u, m_s, m_g = modes == UNIFORM, modes == SPARSE, modes == GOAL
-        nu, ns = int(m_u.sum()), int(m_s.sum())
         if nu:
-            nodes[m_u] = rng.integers(0, self.n, nu)
+            nodes[modes == UNIFORM] = rng.integers(0, n, nu)
         if ns:
-            w = np.cumsum(1.0 / self.count[: self.n])
-            nodes[m_s] = np.minimum(np.searchsorted(w, rng.random(ns) * w[-1], side="right"),
-                                    self.n - 1)
-        nodes[m_g] = self.closest
-        self.mode_counts += np.bincount(modes, minlength=3)
-        return nodes, modes
+            w = np.cumsum(1.0 / self.count[:n])
+            pick = np.searchsorted(w, rng.random(ns) * w[-1], side="right")
+            nodes[modes == SPARSE] = np.minimum(pick, n - 1, out=pick)
+        if ng:
+            nodes[modes == GOAL] = self.closest
+        return nodes, modes.astype(np.int8)

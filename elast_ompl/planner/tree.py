@@ -1,10 +1,10 @@
-"""The search tree, stored in growing numpy arrays (no Python object per node).
+"""The search tree: node data in growing numpy arrays, child lists in Python lists.
 
 Node ``i`` has a latent ``states[i]``, a ``parent[i]`` (-1 for the root), the ``action[i]``
 that leads from its parent to it, the ``kind[i]`` of that edge, its length and the
 cost-to-come (sum of latent Euclidean edge lengths from the root). Children are kept in
-intrusive doubly linked lists (``first_child``, ``next_sibling``, ``prev_sibling``) so
-re-parenting is O(1) and a cost change reaches every descendant in O(subtree).
+Python lists (``children``), so re-parenting is O(degree) and a cost change reaches every
+descendant in O(subtree).
 """
 
 from __future__ import annotations
@@ -64,9 +64,16 @@ class TreeSnapshot:
 class Tree:
     """Array-backed tree with capacity doubling.
 
+    Node data live in numpy arrays (``states``, ``action``, ``parent``, ``kind``, ``cost``,
+    ``edge_length``); the child lists are Python lists (``children[i]``): re-parenting and
+    walking a subtree are scalar work, and Python list operations cost a fraction of numpy
+    scalar indexing.
+
     Args:
         dim: latent dimension D; action_dim: A; capacity: initial number of node slots.
     """
+
+    _FIELDS = ("states", "action", "parent", "kind", "cost", "edge_length")
 
     def __init__(self, dim: int, action_dim: int, capacity: int = 1024):
         self.dim, self.action_dim = dim, action_dim
@@ -78,9 +85,7 @@ class Tree:
         self.kind = np.zeros(cap, np.int8)
         self.cost = np.zeros(cap, np.float64)
         self.edge_length = np.zeros(cap, np.float64)
-        self.first_child = np.full(cap, -1, np.int32)
-        self.next_sibling = np.full(cap, -1, np.int32)
-        self.prev_sibling = np.full(cap, -1, np.int32)
+        self.children: list[list[int]] = []
 
     @property
     def capacity(self) -> int:
@@ -88,15 +93,14 @@ class Tree:
 
     def reserve(self, n_total: int) -> None:
         """Make room for ``n_total`` nodes (doubling, so appends are amortised O(1))."""
-        if n_total <= self.capacity:
+        if n_total <= self.states.shape[0]:
             return
         cap = self.capacity
         while cap < n_total:
             cap *= 2
-        for name in ("states", "action", "parent", "kind", "cost", "edge_length",
-                     "first_child", "next_sibling", "prev_sibling"):
+        for name in self._FIELDS:
             old = getattr(self, name)
-            fill = -1 if name in ("parent", "first_child", "next_sibling", "prev_sibling") else 0
+            fill = -1 if name == "parent" else 0
             new = np.full((cap,) + old.shape[1:], fill, old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
@@ -107,6 +111,7 @@ class Tree:
         self.reserve(1)
         self.states[0] = z
         self.kind[0] = EdgeKind.ROOT
+        self.children.append([])
         self.n = 1
         return 0
 
@@ -114,14 +119,16 @@ class Tree:
             edge_length: float) -> int:
         """Append a node under ``parent``; returns its index."""
         i = self.n
-        if i >= self.capacity:
+        if i >= self.states.shape[0]:
             self.reserve(i + 1)
         self.states[i] = z
         self.action[i] = action
         self.kind[i] = kind
         self.edge_length[i] = edge_length
         self.cost[i] = self.cost[parent] + edge_length
-        self._link(i, parent)
+        self.parent[i] = parent
+        self.children[parent].append(i)
+        self.children.append([])
         self.n = i + 1
         return i
 
@@ -137,27 +144,12 @@ class Tree:
         self.kind[sl] = kind
         self.edge_length[sl] = edge_length
         self.cost[sl] = self.cost[parents] + edge_length
+        self.parent[sl] = parents
+        ch = self.children
         for i, p in enumerate(parents.tolist(), start=i0):
-            self._link(i, p)
+            ch[p].append(i)
+            ch.append([])
         self.n = i0 + k
-
-    def _link(self, i: int, parent: int) -> None:
-        self.parent[i] = parent
-        head = int(self.first_child[parent])
-        self.next_sibling[i] = head
-        self.prev_sibling[i] = -1
-        if head >= 0:
-            self.prev_sibling[head] = i
-        self.first_child[parent] = i
-
-    def _unlink(self, i: int) -> None:
-        p, prev, nxt = int(self.parent[i]), int(self.prev_sibling[i]), int(self.next_sibling[i])
-        if prev >= 0:
-            self.next_sibling[prev] = nxt
-        else:
-            self.first_child[p] = nxt
-        if nxt >= 0:
-            self.prev_sibling[nxt] = prev
 
     def reparent(self, i: int, new_parent: int, action: np.ndarray, edge_length: float) -> float:
         """Make ``new_parent`` the parent of ``i`` through a REWIRED edge.
@@ -166,28 +158,36 @@ class Tree:
         ``new_parent``: its descendants all cost more than it). Every descendant's cost drops
         by the same amount. Returns that amount.
         """
-        new_cost = self.cost[new_parent] + edge_length
-        delta = float(self.cost[i] - new_cost)
-        self._unlink(i)
-        self._link(i, new_parent)
+        cost = self.cost
+        new_cost = cost[new_parent] + edge_length
+        delta = float(cost[i] - new_cost)
+        ch = self.children
+        ch[int(self.parent[i])].remove(i)
+        ch[new_parent].append(i)
+        self.parent[i] = new_parent
         self.action[i] = action
         self.kind[i] = EdgeKind.REWIRED
         self.edge_length[i] = edge_length
-        self.cost[i] = new_cost
+        cost[i] = new_cost
         self._shift_subtree_cost(i, delta)
         return delta
 
     def _shift_subtree_cost(self, i: int, delta: float) -> None:
-        fc, ns, cost = self.first_child, self.next_sibling, self.cost
-        stack = [int(fc[i])]
-        while stack:
-            c = stack.pop()
-            while c >= 0:
+        ch = self.children
+        if not ch[i]:
+            return
+        desc = ch[i][:]
+        for c in desc:  # breadth-first: the loop also visits what it appends
+            kids = ch[c]
+            if kids:
+                desc += kids
+        if len(desc) < 8:
+            cost = self.cost
+            for c in desc:
                 cost[c] -= delta
-                g = int(fc[c])
-                if g >= 0:
-                    stack.append(g)
-                c = int(ns[c])
+        else:
+            idx = np.array(desc, np.int64)
+            self.cost[idx] -= delta
 
     def path_to(self, node: int) -> np.ndarray:
         """Node indices from the root to ``node``."""
@@ -202,14 +202,11 @@ class Tree:
     def subtree(self, i: int) -> np.ndarray:
         """Indices of ``i`` and all its descendants."""
         out, stack = [], [int(i)]
-        fc, ns = self.first_child, self.next_sibling
+        ch = self.children
         while stack:
             u = stack.pop()
             out.append(u)
-            c = int(fc[u])
-            while c >= 0:
-                stack.append(c)
-                c = int(ns[c])
+            stack.extend(ch[u])
         return np.asarray(out, np.int64)
 
     def check_consistency(self, atol: float = 1e-6) -> None:
@@ -221,6 +218,10 @@ class Tree:
         expect = self.cost[np.maximum(par, 0)] + self.edge_length[:n]
         expect[0] = 0.0
         assert np.allclose(self.cost[:n], expect, atol=atol), "cost != parent cost + edge"
+        assert len(self.children) == n, "one child list per node"
+        for u in range(n):
+            for c in self.children[u]:
+                assert par[c] == u, "a child list disagrees with parent[]"
         seen = np.zeros(n, bool)
         for u in self.subtree(0):
             assert not seen[u], "node reached twice: the child lists are broken"

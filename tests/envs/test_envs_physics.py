@@ -14,7 +14,7 @@ pytestmark = pytest.mark.pybullet
 
 NAMES = list(envs.ENV_IDS)
 # contacts are detected once shapes overlap: the block may sink about one substep's motion
-# (max_speed * dt / substeps = 0.0094, 0.014 in the stream) before it is pushed back
+# (max_speed * dt / substeps = 0.0104, 0.016 in the stream) before it is pushed back
 PENETRATION_TOL = 0.02
 
 
