@@ -15,10 +15,12 @@ Sections:
    floor run after each query) so that both see the same machine load. Ratio = median ELAST
    / median floor.
 3. OMPL's ``oc.RRT``, ``oc.EST``, ``oc.KPIECE1`` on the same problem (``plan_with`` with a
-   time limit): propagations per second (``n_iter_done / time_s``), and ELAST's candidate
-   expansions per second (n_iter / query time at 5k) as a ratio to each. The cost of one
-   propagate call (``LatentPropagator``, the stock planners' one-state propagator) is
-   measured on its own, split into the model's B = 1 calls and the propagator's overhead.
+   time limit; a run ends at its first exact solution or at the limit, 5 runs each):
+   propagations per second (total ``n_iter_done`` / total ``time_s``), and ELAST's candidate
+   expansions per second (5000 / median query time at 5k) as a ratio to each. The cost of
+   one propagate call (``LatentPropagator``, the stock planners' one-state propagator) is
+   measured on its own, split into the model's B = 1 calls and the propagator's overhead;
+   1 / (one ``si.propagate`` call) is the bound no stock planner can beat on this model.
 4. Peak memory of a 50k query: tracemalloc peak (numpy and Python allocations) and the
    growth of the process's peak RSS.
 5. Growth of the median query time from 5k to 50k iterations.
@@ -53,14 +55,24 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+import elast_ompl  # noqa: E402
 import envs  # noqa: E402
 import training  # noqa: E402
-
-import elast_ompl  # noqa: E402
 from elast_ompl import ElastCfg  # noqa: E402
 
 MODEL_DIR = "models/BlockS"
 STOCK = ("rrt", "est", "kpiece1")
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def encode_task(model, u, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -148,21 +160,23 @@ def propagate_cost(model, zs, zg, repeats: int = 2000) -> dict:
                                                       repeats)
         out["propagator_overhead_us"] = (out["python_call_us"] - out["model_predict_b1_us"]
                                          - out["model_log_density_b1_us"])
-        del start, result, ctrl, ctrl_path
+        start = result = ctrl = ctrl_path = None  # drop the OMPL objects before close()
     return out
 
 
 def stock_rates(model, zs, zg, time_limit: float, repeats: int) -> dict:
+    """Propagations per second of each stock planner: total propagations over total solve
+    time of ``repeats`` runs (a run ends at its first exact solution or at the limit)."""
     out = {}
     for name in STOCK:
-        rates, props = [], []
+        props, secs = [], []
         for rep in range(repeats):
             res = elast_ompl.plan_with(name, model, zs, zg, ElastCfg(n_iter=10**9, seed=rep),
                                        time_limit=time_limit)
-            rates.append(res.n_iter_done / res.time_s)
-            props.append(res.n_iter_done)
-        out[name] = {"prop_per_s": float(np.median(rates)), "rates": rates,
-                     "propagations": props}
+            props.append(int(res.n_iter_done))
+            secs.append(float(res.time_s))
+        out[name] = {"prop_per_s": sum(props) / sum(secs), "propagations": props,
+                     "seconds": secs}
     return out
 
 
@@ -214,10 +228,24 @@ def main() -> None:
     ap.add_argument("--quality-dump", help="write the per-query quality rows to this file")
     ap.add_argument("--no-quality", action="store_true", help="skip the quality section")
     ap.add_argument("--no-stock", action="store_true", help="skip the OMPL section")
+    ap.add_argument("--quality-only", action="store_true",
+                    help="only the quality section (compare two versions of the planner)")
     args = ap.parse_args()
+    if args.quality_only:
+        model = training.load_bundle(MODEL_DIR)
+        summ, rows = quality(model, envs.make("BlockS").unwrapped, 20, 10000)
+        print(f"planner: {os.path.dirname(elast_ompl.__file__)}")
+        for r in rows:
+            print(f"task {r['task']:>2} {r['status']:>12} cost {r['cost']:9.4f} nodes "
+                  f"{r['n_nodes']:>5} rewired {r['n_rewired']:>4} tree {r['tree_hash']}")
+        print(json.dumps(summ))
+        if args.quality_dump:
+            with open(args.quality_dump, "w") as fh:
+                json.dump({"summary": summ, "rows": rows}, fh, indent=1)
+        return
 
     reps = {1000: 20, 5000: 20, 10000: 20, 50000: 5}
-    stock_t, stock_reps = 2.0, 3
+    stock_t, stock_reps = 2.0, 5
     if args.quick:
         reps = {1000: 5, 5000: 8, 10000: 5, 50000: 2}
         stock_t, stock_reps = 0.5, 2
@@ -232,8 +260,7 @@ def main() -> None:
     floor = Floor(model, warm.tree.states, batch, math.ceil(max(reps) / batch))
     floor.run(5000)
 
-    out: dict = {"device": f"{platform.processor() or platform.machine()}, "
-                           f"{os.cpu_count()} cores, 1 thread",
+    out: dict = {"device": f"{cpu_name()}, {os.cpu_count()} cores, 1 thread",
                  "python": platform.python_version(), "numpy": np.__version__,
                  "elast_ompl": os.path.dirname(elast_ompl.__file__)}
     print(f"ELAST query time on BlockS hard task 0, one thread ({out['device']})")
@@ -269,16 +296,25 @@ def main() -> None:
               f"{pc['propagator_overhead_us']:.1f} us")
         sr = stock_rates(model, zs, zg, stock_t, stock_reps)
         out["stock"] = sr
-        print(f"\nOMPL stock planners, {stock_t:g} s time limit, {stock_reps} runs each; "
-              f"ELAST at 5k: {exp_rate:,.0f} candidate expansions/s")
-        print(f"{'planner':>8} {'propagations/s':>15} {'ELAST / planner':>16}")
+        print(f"\nOMPL stock planners, {stock_reps} runs each (each ends at its first exact "
+              f"solution or after {stock_t:g} s); ELAST at 5k: {exp_rate:,.0f} candidate "
+              "expansions/s")
+        print(f"{'planner':>8} {'propagations/s':>15} {'ELAST / planner':>16} "
+              f"{'propagations':>13} {'seconds':>8}")
         for name, v in sr.items():
             ratio = exp_rate / v["prop_per_s"]
             out[f"expansion_ratio_vs_{name}"] = ratio
-            print(f"{name:>8} {v['prop_per_s']:>15,.0f} {ratio:>16.2f}")
+            print(f"{name:>8} {v['prop_per_s']:>15,.0f} {ratio:>16.2f} "
+                  f"{sum(v['propagations']):>13,} {sum(v['seconds']):>8.2f}")
         fastest = max(sr, key=lambda k: sr[k]["prop_per_s"])
         out["fastest_stock"] = fastest
         out["expansion_ratio_vs_stock_min"] = exp_rate / sr[fastest]["prop_per_s"]
+        # the most a stock planner could reach: propagation only, its own work free
+        bound = 1e6 / pc["si_propagate_us"]
+        out["propagation_bound_per_s"] = bound
+        out["expansion_ratio_vs_propagation_bound"] = exp_rate / bound
+        print(f"{'bound':>8} {bound:>15,.0f} {exp_rate / bound:>16.2f}   (1 / one "
+              "si.propagate call: a stock planner whose own work cost nothing)")
 
     mem = memory_50k(model, zs, zg, 50000)
     out["memory_50k"] = mem

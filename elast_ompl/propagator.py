@@ -7,13 +7,14 @@ outside the latent bounds) is written as a state outside the bounds; the validit
 (``validity.bounds_checker``: ``satisfiesBounds``) then rejects it, so every stock planner
 respects exactly the rejection ELAST applies (MEASURED.md: tested on a 2-D wall).
 
-Cost of one call, measured through ``si.propagate`` on the 2-core dev machine (one BLAS
-thread, busy machine): 9-12 us of Python, conversion and checking on top of the model's own
-B = 1 calls (``predict``, then ``log_density`` when the successor is in bounds and passes
-the variance test). With ELAST-size random-weight MLPs (``testing.RandomMLPModel``, whose
-B = 1 predict + log_density take about 31 us) one call costs about 40 us, so RRT / EST /
-KPIECE1 reach about 17k / 23k / 23k propagations a second, against about 95k candidate
-expansions a second for ELAST's batched loop on the same model.
+Cost of one call (docs/SPEED.md, ``benchmarks/plan_speed.py``; shipped BlockS model, one
+thread, 2-core machine): about 49-53 us through ``si.propagate``, of which the model's own
+B = 1 calls take about 38 us (``predict`` 17 us, then ``log_density`` 21 us when the
+successor is in bounds and passes the variance test) and this class about 11 us (reading
+the state and the control, the ensemble mean, the bounds and variance tests, writing the
+result). RRT / EST / KPIECE1 then make about 11-17k / 18-19k / 18-20k propagations a
+second, one per model step, against about 115k candidate expansions a second for ELAST's
+batched loop (5000 iterations) on the same model.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ompl import base as ob
 from ompl import control as oc
 
 from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.neighbors import _einsum
 from elast_ompl.planner.transitions import ModelOutputError, TransitionChecker
 from elast_ompl.protocols import LatentModel
 
@@ -61,6 +63,10 @@ class LatentPropagator:
         self._low, self._high = ck.z_low, ck.z_high
         self._inv_m = np.float32(1.0 / ck.n_members)
         self._inv_md = np.float32(1.0 / (ck.n_members * ck.dim))
+        # the checker's settings as plain attributes (read once per propagation)
+        self._single, self._rejection = ck.single_model, ck.use_rejection
+        self._variance = ck.use_variance
+        self._var_thr, self._dens_thr = ck.variance_thr, ck.density_thr
         span = float(np.max(ck.z_high - ck.z_low))
         self.out_of_bounds = float(ck.z_high[0]) + 1.0 + span  # well outside, never clipped
         self.n_calls = 0
@@ -68,26 +74,26 @@ class LatentPropagator:
 
     def step(self, z: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, bool]:
         """One model step for (1, D), (1, A): (successor (1, D) float32, valid)."""
-        ck = self.checker
         out = self.model.predict(z, a)
-        if ck.single_model:
+        if self._single:
             mean = out[0]
         else:
-            mean = out.sum(axis=0)
+            mean = np.add.reduce(out, axis=0)  # = out.sum(axis=0)
             mean *= self._inv_m
-        if not ((mean >= self._low) & (mean <= self._high)).all():
+        # in bounds (NaN fails the test, as it should)
+        if np.count_nonzero((mean >= self._low) & (mean <= self._high)) != self.dim:
             if not np.isfinite(mean).all():  # NaN fails the bounds test: tell it apart
                 raise ModelOutputError("model.predict returned NaN/inf for finite inputs")
             return mean, False
-        if ck.use_rejection:
-            if ck.use_variance:
+        if self._rejection:
+            if self._variance:
                 dev = out - mean
-                if float(np.einsum("mbd,mbd->", dev, dev)) * self._inv_md > ck.variance_thr:
+                if float(_einsum("mbd,mbd->", dev, dev)) * self._inv_md > self._var_thr:
                     return mean, False
             dens = float(self.model.log_density(z, mean)[0])
             if math.isnan(dens):
                 raise ModelOutputError("model.log_density returned NaN for finite inputs")
-            if dens < ck.density_thr:
+            if dens < self._dens_thr:
                 return mean, False
         return mean, True
 
@@ -97,15 +103,47 @@ class LatentPropagator:
         z, a = self._z, self._a
         z[0] = start[0:d]
         a[0] = [control[j] for j in self._arange_a]
+        steps = round(duration)
+        if steps > 1:
+            self._multi_step(z, a, steps, result)
+            return
+        # one control = one model step (the problem's setting): ``step`` written out
+        self.n_calls += 1
+        out = self.model.predict(z, a)
+        if self._single:
+            mean = out[0]
+        else:
+            mean = np.add.reduce(out, axis=0)
+            mean *= self._inv_m
+        valid = np.count_nonzero((mean >= self._low) & (mean <= self._high)) == d
+        if not valid:
+            if not np.isfinite(mean).all():
+                raise ModelOutputError("model.predict returned NaN/inf for finite inputs")
+        elif self._rejection:
+            if self._variance:
+                dev = out - mean
+                valid = float(_einsum("mbd,mbd->", dev, dev)) * self._inv_md <= self._var_thr
+            if valid:
+                dens = float(self.model.log_density(z, mean)[0])
+                if math.isnan(dens):
+                    raise ModelOutputError("model.log_density returned NaN for finite inputs")
+                valid = dens >= self._dens_thr
+        if valid:
+            result[0:d] = mean[0].tolist()
+        else:
+            self.n_rejected += 1
+            result[0] = self.out_of_bounds
+
+    def _multi_step(self, z: np.ndarray, a: np.ndarray, steps: int, result: ob.State) -> None:
         valid = True
-        for _ in range(max(1, round(duration))):  # duration is in model steps (step 1)
+        for _ in range(steps):  # duration is in model steps (step 1)
             self.n_calls += 1
             nxt, valid = self.step(z, a)
             if not valid:
                 break
             z[0] = nxt[0]
         if valid:
-            result[0:d] = z[0].tolist()
+            result[0:self.dim] = z[0].tolist()
         else:
             self.n_rejected += 1
             result[0] = self.out_of_bounds

@@ -70,8 +70,10 @@ class Calibration:
                 d_avg=float(obj.d_avg),
                 z_low=np.asarray(obj.z_low, dtype=np.float32),
                 z_high=np.asarray(obj.z_high, dtype=np.float32),
-                log_density_thresholds={int(k): float(v) for k, v in obj.log_density_thresholds.items()},
-                variance_thresholds={int(k): float(v) for k, v in obj.variance_thresholds.items()},
+                log_density_thresholds={int(k): float(v)
+                                        for k, v in obj.log_density_thresholds.items()},
+                variance_thresholds={int(k): float(v)
+                                     for k, v in obj.variance_thresholds.items()},
             )
         except AttributeError as e:
             raise TypeError(f"{type(obj).__name__} is not a calibration record: {e}") from e

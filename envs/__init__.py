@@ -100,7 +100,7 @@ def make(name: str, **kwargs: Any) -> gym.Env:
 
 
 # dataset imports resolve_env_id lazily, so importing it here, after the definitions, is safe
-from envs.dataset import (
+from envs.dataset import (  # noqa: E402
     CollectResult,
     CoverageResult,
     Dataset,

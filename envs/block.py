@@ -34,8 +34,8 @@ import pybullet as p
 
 from envs.geometry import (
     ConfigGrid,
-    block_coverage,
     OneWay,
+    block_coverage,
     block_pixel_slices,
     is_free,
     rasterise_obstacles,

@@ -57,8 +57,9 @@ class ElastCfg:
             narrow gaps. Too small: many near-duplicate nodes, slower queries, and the sparse
             weights lose meaning.
         edge_replay_tol: an edge between two tree nodes (choose-parent, rewiring; not the
-            goal edge, whose end is the encoded goal image) must also be executable: propagating the policy's action
-            propose_action(z_i, z_j) with the ensemble mean must land within
+            goal edge, whose end is the encoded goal image) must also be executable:
+            propagating the policy's action propose_action(z_i, z_j) with the ensemble mean
+            must land within
             edge_replay_tol * d_avg of z_j. Our addition to the paper's density and
             variance tests (docs/PLANNER.md): without it, rewired edges that clip a wall
             corner pass the density test and the executed block pushes into the wall.

@@ -3,16 +3,18 @@
 Two regimes, chosen by the number of indexed points N:
 
 * N < ``min_fit`` (default 4096): a dense, matrix-product screen. Each point p is stored
-  centred (on the first point) and augmented as [p, -|p|^2 / 2], so one float32 product
-  ``[q, 1] @ P^T`` gives q.p - |p|^2/2 for every (query, point) pair and
-  |q - p|^2 = |q|^2 - 2 (q.p - |p|^2/2). A tolerance band (``_TOL`` relative to
-  |q|^2 + max |p|^2, far above float32 round-off) makes the screen a superset: candidates
-  within the radius plus the band are then measured exactly (float32 differences, the same
-  formula as the grid). For ``query_discard`` a query whose screened distance is below
-  r_close minus the band is certainly within r_close of a point and needs no exact work at
-  all; only the others (in ELAST about 1 in 8: most candidates are discarded) get exact
-  neighbour lists. Cost: one (Q, D+1) x (D+1, N) product and one max over it; no Python
-  per point, no index maintenance beyond writing the new rows.
+  centred (on the points' mean, re-chosen whenever their number has doubled) and augmented
+  as a column [p, -|p|^2 / 2], so one float32 product ``[q, 1] @ P`` gives q.p - |p|^2/2
+  for every (query, point) pair and |q - p|^2 = |q|^2 - 2 (q.p - |p|^2/2). A tolerance
+  band (``_TOL`` relative to |q|^2 + max |p|^2, far above float32 round-off) makes the
+  screen a superset: candidates within the radius plus the band are then measured exactly
+  (float32 differences, the same formula as the grid). For ``query_discard`` a query
+  whose screened distance is below r_close minus the band is certainly within r_close of a
+  point and needs no exact work at all; only the others (in ELAST about 1 in 8: most
+  candidates are discarded) get exact neighbour lists. Cost: one (Q, D+1) x (D+1, N)
+  product and its row maxima; no Python per point, no index maintenance beyond writing
+  the new columns. It beats the grid's per-query setup (about 30 numpy calls) on the
+  trees ELAST grows (BlockS: 460 nodes at 5k iterations, 1570 at 50k).
 * N >= ``min_fit``: a hash grid (cell = r_neigh) on a projection onto the tree's principal
   axes, refitted whenever the tree has doubled since the last fit; P counts the axes along
   which the tree spans at least 3 cells (at least 2, at most ``index_dims``). An orthonormal
@@ -39,8 +41,9 @@ __all__ = ["RadiusIndex"]
 
 # OpenBLAS runs a gemm of m*n*k <= 65536 * GEMM_MULTITHREAD_THRESHOLD (4) on one thread.
 _BLAS_SINGLE_MNK = 262144
-# Relative tolerance of the dense screen: float32 products of D <= 64 terms err by at most
-# about D * 1.2e-7 of |q|^2 + |p|^2; 3e-5 is a safe margin above that.
+# Relative tolerance of the dense screen: float32 products of D + 1 terms err by at most
+# about (D + 1) * 1.2e-7 of |q|^2 + |p|^2; 3e-5 (or 5e-7 (D + 1) for D > 59) is a margin
+# of 4x or more above that.
 _TOL = 3e-5
 _blas_threads: int | None = None
 
@@ -73,6 +76,20 @@ _E = np.zeros(0, np.int64)
 _EF = np.zeros(0, np.float32)
 
 
+def _nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mask.nonzero()`` of a C-contiguous 2-D mask (the same pairs, in the same row-major
+    order; flat nonzero and divmod are several times faster than 2-D nonzero)."""
+    return np.divmod(mask.ravel().nonzero()[0], mask.shape[1])
+
+try:  # np.einsum without its Python dispatch (the same C routine, the same results)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # numpy < 2
+    try:
+        from numpy.core.multiarray import c_einsum as _einsum
+    except ImportError:
+        _einsum = np.einsum
+
+
 class RadiusIndex:
     """Radius queries over points that are only ever appended.
 
@@ -92,8 +109,13 @@ class RadiusIndex:
         self._rng = np.random.default_rng(seed)
         # dense screen
         self._centre: np.ndarray | None = None
-        self._aug = np.zeros((0, 1), np.float32)  # rows [p - centre, -|p - centre|^2 / 2]
-        self._max_sq = 0.0
+        self._centred_n = 0  # number of points when the centre was last chosen
+        # columns [p - centre, -|p - centre|^2 / 2] (transposed: a faster product)
+        self._aug = np.zeros((1, 0), np.float32)
+        self._max_sq = 0.0  # max |p - centre|^2
+        self._qa = np.zeros((0, 1), np.float32)  # query buffer [q - centre, 1]
+        self._offs_key: tuple[int, int] = (0, 0)
+        self._offs_val = _E
         # grid
         self._fitted_n = 0  # number of points when the projection was last fitted
         self._w: np.ndarray | None = None  # (D, P) projection, None while dense
@@ -126,23 +148,30 @@ class RadiusIndex:
             self._add_dense(points, n_total)
         elif self._w is None or n_total >= 2 * self._fitted_n:
             self._fit(points[:n_total])
-            self._aug = np.zeros((0, 1), np.float32)  # the dense screen is not used again
+            self._aug = np.zeros((1, 0), np.float32)  # the dense screen is not used again
         else:
             self._add_grid(points, n_total)
         self.n = n_total
 
     def _add_dense(self, points: np.ndarray, n_total: int) -> None:
         d = points.shape[1]
-        if self._centre is None:
-            self._centre = np.array(points[0], np.float32)
-        if n_total > self._aug.shape[0]:
-            grown = np.zeros((max(2 * self._aug.shape[0], n_total, 64), d + 1), np.float32)
-            grown[: self.n] = self._aug[: self.n]
+        if self._centre is None or (n_total >= 64 and n_total >= 2 * self._centred_n):
+            # (re)centre on the points' mean when their number has doubled: smaller norms,
+            # a narrower tolerance band (the results do not depend on the centre)
+            self._centre = points[:n_total].mean(axis=0).astype(np.float32)
+            self._centred_n = n_total
+            self._max_sq = 0.0
+            lo = 0
+        else:
+            lo = self.n
+        if n_total > self._aug.shape[1]:
+            grown = np.zeros((d + 1, max(2 * self._aug.shape[1], n_total, 64)), np.float32)
+            grown[:, :lo] = self._aug[:, :lo]
             self._aug = grown
-        rows = self._aug[self.n:n_total]
-        np.subtract(points[self.n:n_total], self._centre, out=rows[:, :d])
-        sq = np.einsum("ij,ij->i", rows[:, :d], rows[:, :d])
-        rows[:, d] = sq * np.float32(-0.5)
+        pc = points[lo:n_total] - self._centre
+        self._aug[:d, lo:n_total] = pc.T
+        sq = _einsum("ij,ij->i", pc, pc)
+        np.multiply(sq, -0.5, out=self._aug[d, lo:n_total])
         m = float(sq.max())
         if m > self._max_sq:
             self._max_sq = m
@@ -224,35 +253,37 @@ class RadiusIndex:
         if q.shape[0] == 0 or self.n == 0:
             return _E, _E, _EF
         if self._w is None:
-            _, owner, ids, dist = self._dense(points, q, r, None)
-            return owner, ids, dist
+            return self._dense(points, q, r)
         owner, ids, dist = self._grid(points, q, r)
         return self._sorted(owner, ids, dist)
 
     def query_discard(self, points: np.ndarray, q: np.ndarray, r_close: float, r: float
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Which queries lie within r_close of a point, and the neighbours of the others.
+        """The queries with no point within r_close, and their neighbours within r.
 
         Args:
             points, q, r: as in ``query``; r_close <= r.
 
         Returns:
-            close (Q,) bool: some point lies at distance < r_close (float32 distances, as
-                ``query`` returns them); owner, ids, dist: ``query``'s pairs within r, for
-                the rows that are not close only, sorted by owner, then by point index.
+            rest (R,) int64: the rows of q with no point at distance < r_close (float32
+                distances, as ``query`` returns them), ascending; owner (E,) int64 index
+                into ``rest``, ids, dist: ``query``'s pairs within r of those rows, sorted
+                by owner, then by point index.
         """
         self._check_radius(r)
         nq = q.shape[0]
         if nq == 0 or self.n == 0:
-            return np.zeros(nq, bool), _E, _E, _EF
+            return np.arange(nq), _E, _E, _EF
         if self._w is None:
-            return self._dense(points, q, r, r_close)
+            return self._dense_discard(points, q, r_close, r)
         owner, ids, dist = self._grid(points, q, r)
         close = np.zeros(nq, bool)
         close[owner[dist < r_close]] = True
-        m = ~close[owner]
-        owner, ids, dist = self._sorted(owner[m], ids[m], dist[m])
-        return close, owner, ids, dist
+        keep = ~close
+        m = keep[owner]
+        row = np.cumsum(keep) - 1
+        owner, ids, dist = self._sorted(row[owner[m]], ids[m], dist[m])
+        return keep.nonzero()[0], owner, ids, dist
 
     def _check_radius(self, r: float) -> None:
         if r > self.cell * (1 + 1e-9):
@@ -267,50 +298,84 @@ class RadiusIndex:
 
     def _gram(self, qa: np.ndarray) -> np.ndarray:
         """(Q, D+1) augmented queries -> (Q, N) float32 q.p - |p|^2 / 2 (centred)."""
-        aug = self._aug[: self.n]
+        aug = self._aug[:, : self.n]
         nq, k = qa.shape
         if nq * self.n * k <= _BLAS_SINGLE_MNK or _blas_is_single_threaded():
-            return qa @ aug.T
+            return qa @ aug
         g = np.empty((nq, self.n), np.float32)
         step = max(1, _BLAS_SINGLE_MNK // (nq * k))
         for s in range(0, self.n, step):
-            g[:, s:s + step] = qa @ aug[s:s + step].T
+            g[:, s:s + step] = qa @ aug[:, s:s + step]
         return g
 
-    def _dense(self, points: np.ndarray, q: np.ndarray, r: float, r_close: float | None
-               ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    def _screen(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(half |q - c|^2 (Q,), g (Q, N), tol): |q - p|^2 = 2 (half - g) up to +- tol."""
         nq, d = q.shape
-        qa = np.empty((nq, d + 1), np.float32)
+        if nq > self._qa.shape[0] or self._qa.shape[1] != d + 1:
+            self._qa = np.ones((max(nq, 64), d + 1), np.float32)
+        qa = self._qa[:nq]
         qc = np.subtract(q, self._centre, out=qa[:, :d])
-        qa[:, d] = 1.0
-        sq = np.einsum("ij,ij->i", qc, qc)
-        g = self._gram(qa)  # |q - p|^2 = sq - 2 g
-        # tolerance band (Python-float scalars keep the arithmetic in float32)
-        tol = sq * _TOL + self._max_sq * _TOL
-        close = None
-        rows = None
-        if r_close is not None:
-            # certainly within r_close: sq - 2 max(g) < r_close^2 - tol
-            close = g.max(axis=1) > (sq + tol - r_close * r_close) * 0.5
-            if close.all():
-                return close, _E, _E, _EF
-            if close.any():
-                rows = (~close).nonzero()[0]
-                g, sq, tol = g.take(rows, 0), sq.take(rows), tol.take(rows)
-        # candidates: sq - 2 g <= r^2 + tol
-        o, ids = (g >= ((sq - tol - r * r) * 0.5)[:, None]).nonzero()
-        owner = o if rows is None else rows.take(o)
-        diff = points.take(ids, 0) - q.take(owner, 0)
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        sq = _einsum("ij,ij->i", qc, qc)
+        n = self.n
+        if nq * n * (d + 1) <= _BLAS_SINGLE_MNK or _blas_is_single_threaded():
+            g = qa @ self._aug[:, :n]
+        else:
+            g = self._gram(qa)
+        # float32 products of D + 1 terms err by about (D + 1) * 1.2e-7 of |q|^2 + |p|^2
+        tol = (float(sq.max()) + self._max_sq) * max(_TOL, 5e-7 * (d + 1))
+        return sq * 0.5, g, tol
+
+    def _row_offsets(self, nq: int, n: int) -> np.ndarray:
+        """(nq,) row starts i * n of a flattened (nq, n) array."""
+        if self._offs_key != (nq, n):
+            self._offs_val = np.arange(nq, dtype=np.int64) * n
+            self._offs_key = (nq, n)
+        return self._offs_val
+
+    def _exact(self, points: np.ndarray, q: np.ndarray, o: np.ndarray, ids: np.ndarray,
+               r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact float32 distances of candidate pairs (q[o], points[ids]); those <= r."""
+        diff = points.take(ids, 0) - q.take(o, 0)
+        d2 = _einsum("ij,ij->i", diff, diff)
         keep = (d2 <= r * r).nonzero()[0]
-        owner, ids, dist = owner.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
-        if close is not None:
-            near = dist < r_close
-            if near.any():
-                close[owner[near]] = True
-                m = ~close.take(owner)
-                owner, ids, dist = owner[m], ids[m], dist[m]
-        return close, owner, ids, dist
+        return o.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
+
+    def _dense(self, points: np.ndarray, q: np.ndarray, r: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        half, g, tol = self._screen(q)
+        # candidates: |q - p|^2 <= r^2 + tol
+        o, ids = _nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
+        return self._exact(points, q, o, ids, r)
+
+    def _dense_discard(self, points: np.ndarray, q: np.ndarray, r_close: float, r: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        # ELAST's hot path, written out: about 25 numpy calls for a batch
+        half, g, tol = self._screen(q)
+        nq, n = g.shape
+        # a query is certainly within r_close of a point if |q - p|^2 < r_close^2 - tol
+        # for some p; the others are the rest (row maxima: argmax and a gather beat
+        # max(axis=1), which handles NaN)
+        g_max = g.ravel().take(g.argmax(axis=1) + self._row_offsets(nq, n))
+        rest = (g_max <= half + 0.5 * (tol - r_close * r_close)).nonzero()[0]
+        if rest.size == 0:
+            return rest, _E, _E, _EF
+        if rest.size < nq:
+            g, half, q = g.take(rest, 0), half.take(rest), q.take(rest, 0)
+        # candidates: |q - p|^2 <= r^2 + tol; then exact float32 distances
+        o, ids = _nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
+        diff = points.take(ids, 0) - q.take(o, 0)
+        d2 = _einsum("ij,ij->i", diff, diff)
+        keep = (d2 <= r * r).nonzero()[0]
+        o, ids, dist = o.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
+        near = dist < r_close  # in the tolerance band, and within r_close after all
+        if np.count_nonzero(near):
+            bad = np.zeros(rest.size, bool)
+            bad[o[near]] = True
+            good = ~bad
+            m = good.take(o)
+            o = (np.cumsum(good) - 1).take(o[m])
+            rest, ids, dist = rest[good], ids[m], dist[m]
+        return rest, o, ids, dist
 
     def _grid(self, points: np.ndarray, q: np.ndarray, r: float
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -324,7 +389,7 @@ class RadiusIndex:
             m = np.einsum("ij,ij->i", dp, dp) <= r * r * (1 + 1e-5) + 1e-12
             owner, ids = owner[m], ids[m]
         diff = points[ids] - q[owner]
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        d2 = _einsum("ij,ij->i", diff, diff)
         keep = np.flatnonzero(d2 <= r * r)
         if n_cand:
             self._selectivity = 0.8 * self._selectivity + 0.2 * keep.size / n_cand

@@ -23,7 +23,7 @@ import numpy as np
 
 from elast_ompl.planner.tree import EdgeKind, Tree
 
-__all__ = ["EdgeScreen", "choose_parent", "rewire", "screen_edges"]
+__all__ = ["EdgeScreen", "choose_parent", "rewire", "screen_edges", "screen_masks"]
 
 
 @dataclass
@@ -54,15 +54,22 @@ def screen_edges(cost: np.ndarray, n0: int, init_cost: np.ndarray, exp_parent: n
         pair_k, pair_j, pair_d: (E,) neighbour pairs; j >= n0 are new nodes of the batch
             inserted before k (j = n0 + k' with k' < k).
     """
+    cp, rw = screen_masks(cost, n0, init_cost, exp_parent, pair_k, pair_j, pair_d, eps)
+    return EdgeScreen(cp=cp, rw=rw)
+
+
+def screen_masks(cost: np.ndarray, n0: int, init_cost: np.ndarray, exp_parent: np.ndarray,
+                 pair_k: np.ndarray, pair_j: np.ndarray, pair_d: np.ndarray, eps: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """``screen_edges`` as a (cp, rw) tuple of masks (the planner's hot path)."""
     # cost of j: the tree's for old nodes, the propagated one for new nodes (j = n0 + k')
     c_j = np.concatenate((cost[:n0], init_cost)).take(pair_j)
     via_j = c_j + pair_d
-    init_k = init_cost.take(pair_k)
-    cp = (pair_j != exp_parent.take(pair_k)) & (via_j < init_k - eps)
+    cp = (pair_j != exp_parent.take(pair_k)) & (via_j < init_cost.take(pair_k) - eps)
     lowest = init_cost.copy()
     np.minimum.at(lowest, pair_k, via_j)
     rw = lowest.take(pair_k) + pair_d < c_j - eps
-    return EdgeScreen(cp=cp, rw=rw)
+    return cp, rw
 
 
 def choose_parent(tree: Tree, parent: int, edge_len: float, action: np.ndarray,

@@ -10,8 +10,9 @@ runs here for ``batch_size`` candidates at a time (``step``):
 
 1. ``select_node``: B nodes from the tree as it was before the batch;
 2. ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction);
-3. ``discard_close``: one radius query against the tree (``neighbors.RadiusIndex``);
-   candidates within r_discard of a node are dropped;
+3. ``discard_close``: one index call against the tree (``RadiusIndex.query_discard``):
+   candidates within r_discard of a node are dropped, and only the others (about 1 in 8
+   on BlockS) get their neighbour lists within r_neigh;
 4. ``reject_improbable``: one ``log_density`` call, for the survivors only (a candidate
    that is discarded anyway is never scored, which saves most of the density calls: the
    outcome is the same, only ``n_rejected_density`` then counts the would-be insertions);
@@ -21,6 +22,11 @@ runs here for ``batch_size`` candidates at a time (``step``):
 
 See ``ElastCfg.batch_size`` for what batching changes against one-at-a-time ELAST.
 Deterministic: the same model, seed and number of completed iterations give the same plan.
+
+Speed (docs/SPEED.md): a batch costs a few hundred numpy calls in all, so the code avoids
+small calls where it can (``take`` rather than fancy indexing, flat ``nonzero``, the C
+einsum, Python lists for the per-node loop, the new nodes' rows of ``tree.states`` as the
+edge batch's source). Neighbour pairs are sorted by (new node, tree node).
 """
 
 from __future__ import annotations
@@ -32,9 +38,9 @@ from collections.abc import Callable
 import numpy as np
 
 from elast_ompl.planner.cfg import ElastCfg
-from elast_ompl.planner.neighbors import RadiusIndex
+from elast_ompl.planner.neighbors import RadiusIndex, _einsum, _nonzero2
 from elast_ompl.planner.result import PlanResult, PlanStatus
-from elast_ompl.planner.rewire import choose_parent, rewire, screen_edges
+from elast_ompl.planner.rewire import choose_parent, rewire, screen_masks
 from elast_ompl.planner.selection import NodeSelector
 from elast_ompl.planner.transitions import (
     REJECT_BOUNDS,
@@ -89,8 +95,8 @@ def _keep_rows(cand: np.ndarray, pairs: tuple[np.ndarray, np.ndarray, np.ndarray
         return cand, pairs
     row = np.cumsum(keep) - 1
     owner, ids, dist = pairs
-    m = keep.take(owner)
-    return cand[keep], (row.take(owner[m]), ids[m], dist[m])
+    m = keep.take(owner).nonzero()[0]
+    return cand.take(keep.nonzero()[0]), (row.take(owner.take(m)), ids.take(m), dist.take(m))
 
 
 class ElastSearch:
@@ -182,17 +188,18 @@ class ElastSearch:
     # --- one helper per step of the method --------------------------------------------
     def select_node(self, b: int) -> np.ndarray:
         """Step 1: b nodes by the uniform / sparse / goal-closest mixture."""
-        nodes, _ = self.selector.select(self.rng, b)
-        return nodes
+        return self.selector.select_nodes(self.rng, b)
 
     def expand(self, parents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps 2-3a: propagate with the ensemble mean; reject out-of-bounds and
         high-variance successors (both come free with the prediction)."""
         exp = self.checker.propagate(self.tree.states.take(parents, 0), actions)
-        counts = np.bincount(exp.reason, minlength=4).tolist()
-        self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
-        self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
-        return exp.z_next, exp.valid
+        ok = exp.valid
+        if np.count_nonzero(ok) < ok.size:
+            counts = np.bincount(exp.reason, minlength=4).tolist()
+            self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
+            self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
+        return exp.z_next, ok
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
                       ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -208,15 +215,11 @@ class ElastSearch:
             return cand, _NO_PAIRS
         # one index call: which candidates lie within r_discard of a node, and the
         # neighbours within r_neigh of the others only (most candidates are discarded)
-        close, owner, ids, dist = self.index.query_discard(
-            self.tree.states, z_new.take(cand, 0), self.r_discard, self.r_neigh)
-        n_close = int(np.count_nonzero(close))
-        if n_close == 0:
-            return cand, (owner, ids, dist)
-        self.n_discarded += n_close
-        keep = ~close
-        row = np.cumsum(keep) - 1
-        return cand[keep], (row.take(owner), ids, dist)
+        q = z_new if cand.size == z_new.shape[0] else z_new.take(cand, 0)
+        rest, owner, ids, dist = self.index.query_discard(
+            self.tree.states, q, self.r_discard, self.r_neigh)
+        self.n_discarded += cand.size - rest.size
+        return cand.take(rest), (owner, ids, dist)
 
     def reject_improbable(self, parents: np.ndarray, z_new: np.ndarray, cand: np.ndarray,
                           near: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -229,7 +232,7 @@ class ElastSearch:
             return cand, near
         ok = self.checker.density_ok(self.tree.states.take(parents.take(cand), 0),
                                      z_new.take(cand, 0))
-        n_bad = cand.size - int(np.count_nonzero(ok))
+        n_bad = cand.size - np.count_nonzero(ok)
         if n_bad == 0:
             return cand, near
         self.n_rejected[REJECT_DENSITY] += n_bad
@@ -252,11 +255,15 @@ class ElastSearch:
             return cand, (near if s else _NO_PAIRS)
         n0 = self.tree.n
         zs = z_new.take(cand, 0).astype(np.float64)
-        zs -= np.add.reduce(zs, axis=0) / s  # centred (= zs.mean(axis=0)): the expanded
-        sq = np.einsum("ij,ij->i", zs, zs)   # form below stays precise
-        d2 = sq[:, None] + sq[None, :] - 2.0 * (zs @ zs.T)  # small: single-threaded BLAS
+        if s <= 32:  # squared distances in float64 from the differences (s*s*D values)
+            diff = zs[:, None, :] - zs[None, :, :]
+            d2 = _einsum("ijk,ijk->ij", diff, diff)
+        else:  # expanded, centred so that it stays precise; small: single-threaded BLAS
+            zs -= np.add.reduce(zs, axis=0) / s
+            sq = _einsum("ij,ij->i", zs, zs)
+            d2 = sq[:, None] + sq[None, :] - 2.0 * (zs @ zs.T)
         low = self._strict_lower[:s, :s]
-        ci, cj = ((d2 < self.r_discard ** 2) & low).nonzero()
+        ci, cj = _nonzero2((d2 < self.r_discard ** 2) & low)
         if ci.size:
             # row-major pairs (i, j < i): candidate i goes if an earlier kept j is close
             keep_l = [True] * s
@@ -272,11 +279,13 @@ class ElastSearch:
                 d2 = d2.take(kept, 0).take(kept, 1)
                 low = low[:n_keep, :n_keep]
         pk, pj, pd = near
-        kk, jj = ((d2 <= self.r_neigh ** 2) & low).nonzero()
-        if kk.size:
+        flat = ((d2 <= self.r_neigh ** 2) & low).ravel().nonzero()[0]
+        if flat.size:
+            kk, jj = np.divmod(flat, d2.shape[1])
             pk = np.concatenate([pk, kk])
             pj = np.concatenate([pj, n0 + jj])
-            pd = np.concatenate([pd, np.sqrt(np.maximum(d2[kk, jj], 0.0)).astype(np.float32)])
+            d_in = np.sqrt(np.maximum(d2.ravel().take(flat), 0.0)).astype(np.float32)
+            pd = np.concatenate([pd, d_in])
             order = np.argsort(pk, kind="stable")
             pk, pj, pd = pk.take(order), pj.take(order), pd.take(order)
         return cand, (pk, pj, pd)
@@ -288,19 +297,20 @@ class ElastSearch:
         tree, ck, eps = self.tree, self.checker, self.eps
         pk, pj, pd = pairs
         k_n = zk.shape[0]
-        tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
+        if n0 + k_n + 1 > tree.states.shape[0]:
+            tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
         states = tree.states
         diff = zk - states.take(exp_parent, 0)
-        d_exp = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        d_exp = np.sqrt(_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         diff = zk - self.z_goal
-        d_goal = np.sqrt(np.einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        d_goal = np.sqrt(_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         near_goal = (d_goal <= self.goal_radius).nonzero()[0]
         n_goal = near_goal.size
         cp = rw = _E
         if self.cfg.rewire and pk.size:
             init_cost = tree.cost.take(exp_parent) + d_exp
-            scr = screen_edges(tree.cost, n0, init_cost, exp_parent, pk, pj, pd, eps)
-            cp, rw = scr.cp.nonzero()[0], scr.rw.nonzero()[0]
+            cp, rw = screen_masks(tree.cost, n0, init_cost, exp_parent, pk, pj, pd, eps)
+            cp, rw = cp.nonzero()[0], rw.nonzero()[0]
         n_cp = cp.size
         if n_goal or n_cp or rw.size:
             # rows n0.. of tree.states are free until the nodes are added: put the new
@@ -323,7 +333,7 @@ class ElastSearch:
             valid, edge_act = _NO_EDGES
         cp_ok = valid[n_goal: n_goal + n_cp]
         rw_ok = valid[n_goal + n_cp:]
-        if cp_ok.any() or rw_ok.any():
+        if np.count_nonzero(valid) > np.count_nonzero(valid[:n_goal]):
             self._insert_sequential(zk, exp_parent, actions, d_exp, pk, pj, pd, cp[cp_ok],
                                     edge_act[n_goal: n_goal + n_cp][cp_ok], rw[rw_ok],
                                     edge_act[n_goal + n_cp:][rw_ok])
@@ -331,7 +341,7 @@ class ElastSearch:
             tree.add_many(zk, exp_parent, actions, EdgeKind.PROPAGATED, d_exp)
         self.selector.add_nodes(zk, n0 + pk, pj, d_goal)
         g_ok = valid[:n_goal]
-        if g_ok.any():
+        if n_goal and np.count_nonzero(g_ok):
             for k, a in zip(near_goal[g_ok].tolist(), edge_act[:n_goal][g_ok]):
                 self.goal_nodes.append(n0 + k)
                 self.goal_len.append(float(d_goal[k]))
@@ -346,29 +356,27 @@ class ElastSearch:
         candidates ``rw_sel`` (indices into the pairs, sorted by new node), with the
         current costs."""
         tree, eps = self.tree, self.eps
-        cp_k, cp_j = pk.take(cp_sel).tolist(), pj.take(cp_sel).tolist()
-        cp_d = pd.take(cp_sel).astype(np.float64).tolist()
-        rw_k, rw_j = pk.take(rw_sel).tolist(), pj.take(rw_sel).tolist()
-        rw_d = pd.take(rw_sel).astype(np.float64).tolist()
+        k_n = zk.shape[0]
+        rows = np.arange(k_n + 1)
+        # Python lists from here on: scalar work (float32 -> Python float is exact); each
+        # node's candidates are a slice [rows[k], rows[k + 1]) (the pairs are sorted by node)
+        cp_rows = pk.take(cp_sel).searchsorted(rows).tolist()
+        cp_j, cp_d = pj.take(cp_sel).tolist(), pd.take(cp_sel).tolist()
+        rw_rows = pk.take(rw_sel).searchsorted(rows).tolist()
+        rw_j, rw_d = pj.take(rw_sel).tolist(), pd.take(rw_sel).tolist()
         parents, lengths = exp_parent.tolist(), d_exp.tolist()
-        na, nb = len(cp_k), len(rw_k)
-        ia = ib = 0
-        for k in range(zk.shape[0]):
-            if ia < na and cp_k[ia] == k:
-                a0 = ia
-                while ia < na and cp_k[ia] == k:
-                    ia += 1
+        for k in range(k_n):
+            a0, a1 = cp_rows[k], cp_rows[k + 1]
+            if a1 > a0:
                 parent, elen, act, kind = choose_parent(
-                    tree, parents[k], lengths[k], actions[k], cp_j[a0:ia], cp_d[a0:ia],
-                    cp_act[a0:ia], eps)
+                    tree, parents[k], lengths[k], actions[k], cp_j[a0:a1], cp_d[a0:a1],
+                    cp_act[a0:a1], eps)
             else:
                 parent, elen, act, kind = parents[k], lengths[k], actions[k], EdgeKind.PROPAGATED
             i = tree.add(zk[k], parent, act, kind, elen)
-            if ib < nb and rw_k[ib] == k:
-                b0 = ib
-                while ib < nb and rw_k[ib] == k:
-                    ib += 1
-                self.n_rewired += rewire(tree, i, rw_j[b0:ib], rw_d[b0:ib], rw_act[b0:ib], eps)
+            b0, b1 = rw_rows[k], rw_rows[k + 1]
+            if b1 > b0:
+                self.n_rewired += rewire(tree, i, rw_j[b0:b1], rw_d[b0:b1], rw_act[b0:b1], eps)
 
     def connect_goal(self, nodes: np.ndarray) -> None:
         """Step 5 for given nodes (the root): record those within the goal radius whose edge

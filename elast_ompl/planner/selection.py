@@ -79,21 +79,34 @@ class NodeSelector:
         Random stream: ``rng.random(k)`` for the modes, then ``rng.integers`` for the
         uniform draws and ``rng.random`` for the sparse ones.
         """
+        nodes, modes = self._draw(rng, k)
+        return nodes, modes.astype(np.int8)
+
+    def select_nodes(self, rng: np.random.Generator, k: int) -> np.ndarray:
+        """``select`` without the modes (the same draws)."""
+        return self._draw(rng, k)[0]
+
+    def _draw(self, rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
         u = rng.random(k)
-        modes = np.searchsorted(self.cum, u, side="right")  # 0 uniform, 1 sparse, 2 goal
+        modes = self.cum.searchsorted(u, side="right")  # 0 uniform, 1 sparse, 2 goal
         counts = np.bincount(modes, minlength=3)
         self.mode_counts += counts
         nu, ns, ng = counts.tolist()
         n = self.n
         if nu == k:
-            return rng.integers(0, n, nu), modes.astype(np.int8)
-        nodes = np.empty(k, np.int64)
+            return rng.integers(0, n, nu), modes
+        parts = []  # the draws of each mode, in mode order
         if nu:
-            nodes[modes == UNIFORM] = rng.integers(0, n, nu)
+            parts.append(rng.integers(0, n, nu))
         if ns:
-            w = np.cumsum(1.0 / self.count[:n])
-            pick = np.searchsorted(w, rng.random(ns) * w[-1], side="right")
-            nodes[modes == SPARSE] = np.minimum(pick, n - 1, out=pick)
+            w = (1.0 / self.count[:n]).cumsum()
+            pick = w.searchsorted(rng.random(ns) * w[-1], side="right")
+            parts.append(np.minimum(pick, n - 1, out=pick))
         if ng:
-            nodes[modes == GOAL] = self.closest
-        return nodes, modes.astype(np.int8)
+            goal = np.empty(ng, np.int64)
+            goal.fill(self.closest)
+            parts.append(goal)
+        nodes = np.empty(k, np.int64)
+        # the positions of mode 0, then 1, then 2, each ascending: nodes[modes == m] = ...
+        nodes[modes.argsort(kind="stable")] = np.concatenate(parts)
+        return nodes, modes

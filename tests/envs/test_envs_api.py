@@ -47,7 +47,7 @@ def test_make_passes_overrides_and_keeps_time_limit():
     try:
         assert env.unwrapped.max_steps == 7 and env.spec.max_episode_steps == 7
         env.reset(seed=0)
-        for t in range(7):
+        for _ in range(7):
             _, _, term, trunc, _ = env.step(np.zeros(2, np.float32))
             assert not term
         assert trunc

@@ -171,3 +171,53 @@ def test_the_numpy_core_imports_without_ompl():
             "print(any(m == 'ompl' or m.startswith('ompl.') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_the_plan_does_not_depend_on_the_neighbour_index(fake, query):
+    """The dense screen and the grid return the same pairs in the same order: the same tree
+    (the grid takes over from 4096 nodes; here from 64)."""
+    from elast_ompl.planner.neighbors import RadiusIndex
+
+    def run(min_fit):
+        s = ElastSearch(fake, *query, ElastCfg(n_iter=3000, seed=5))
+        s.index = RadiusIndex(cell=s.r_neigh, proj_dims=s.cfg.index_dims, min_fit=min_fit,
+                              seed=s.cfg.seed)
+        s.index.add(s.tree.states, s.tree.n)
+        return s.run()
+
+    a, b = run(4096), run(64)
+    for name in ("states", "parent", "cost", "action", "kind", "neighbour_count"):
+        assert np.array_equal(getattr(a.tree, name), getattr(b.tree, name)), name
+
+
+def test_action_sampling_is_rng_uniform():
+    """The batch's actions: low + (high - low) * rng.random(), the values of rng.uniform."""
+    lo, hi = np.array([-1.0, -0.5], np.float32), np.array([1.0, 2.0], np.float32)
+    a = np.random.default_rng(11).uniform(lo, hi, (1000, 2)).astype(np.float32)
+    lo64 = lo.astype(np.float64)
+    b = (lo64 + (hi.astype(np.float64) - lo64) * np.random.default_rng(11).random((1000, 2))
+         ).astype(np.float32)
+    assert np.array_equal(a, b)
+
+
+def test_within_batch_discard_both_formulas(fake, query):
+    """Up to 32 survivors: float64 differences; more: the centred expanded form. Both keep
+    the candidates a one-at-a-time insertion would keep, with the same pairs."""
+    s = ElastSearch(fake, *query, ElastCfg(n_iter=10, seed=0))
+    rng = np.random.default_rng(2)
+    for n in (5, 20, 40, 64):
+        z = (query[0] + rng.normal(0, 0.6 * s.r_neigh, (n, 16))).astype(np.float32)
+        cand = np.arange(n)
+        kept, (pk, pj, pd) = s.discard_within_batch(z, cand, (np.zeros(0, np.int64),) * 2
+                                                    + (np.zeros(0, np.float32),))
+        keep = []
+        for i in range(n):
+            if all(np.linalg.norm(z[i] - z[j]) >= s.r_discard for j in keep):
+                keep.append(i)
+        assert kept.tolist() == keep
+        zk = z[kept]
+        d = np.linalg.norm(zk[:, None] - zk[None], axis=2)
+        kk, jj = np.nonzero(np.tril(d <= s.r_neigh, -1))
+        got = sorted(zip(pk.tolist(), (pj - s.tree.n).tolist()))
+        assert got == sorted(zip(kk.tolist(), jj.tolist()))
+        assert np.allclose(pd, d[pk, pj - s.tree.n], atol=1e-5)

@@ -78,3 +78,26 @@ def test_sparse_selection_explores_wider(fake, query):
     sparse = coverage(ElastCfg(n_iter=2000))
     uniform = coverage(ElastCfg(n_iter=2000, p_uniform=0.98, p_sparse=0.0))
     assert sparse > 1.15 * uniform
+
+
+def test_select_draws_the_same_stream_as_the_mask_formulation():
+    """select() fills the modes' positions from one stream: rng.random(k) for the modes,
+    rng.integers for uniform, rng.random for sparse (the original formulation)."""
+    sel = line_selector(0.2, 0.78, 0.02)
+    for seed in range(20):
+        k = 1 + seed * 3
+        nodes, modes = sel.select(np.random.default_rng(seed), k)
+        rng = np.random.default_rng(seed)
+        u = rng.random(k)
+        m = (u >= sel.cum[0]).astype(np.int8) + (u >= sel.cum[1])
+        ref = np.empty(k, np.int64)
+        nu, ns = int((m == UNIFORM).sum()), int((m == SPARSE).sum())
+        if nu:
+            ref[m == UNIFORM] = rng.integers(0, sel.n, nu)
+        if ns:
+            w = np.cumsum(1.0 / sel.count[: sel.n])
+            ref[m == SPARSE] = np.minimum(np.searchsorted(w, rng.random(ns) * w[-1], "right"),
+                                          sel.n - 1)
+        ref[m == GOAL] = sel.closest
+        assert np.array_equal(nodes, ref) and np.array_equal(modes, m)
+        assert np.array_equal(sel.select_nodes(np.random.default_rng(seed), k), ref)

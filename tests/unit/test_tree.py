@@ -56,3 +56,20 @@ def test_consistency_check_catches_a_broken_cost():
     t.cost[2] = 7.0
     with pytest.raises(AssertionError):
         t.check_consistency()
+
+
+def test_child_lists_follow_reparenting_and_big_subtrees_shift():
+    t = Tree(dim=2, action_dim=1)
+    t.add_root(np.zeros(2))
+    hub = t.add(np.array([1.0, 0.0]), 0, np.zeros(1), EdgeKind.PROPAGATED, 5.0)
+    for i in range(20):  # a subtree of 20 nodes under hub (more than the scalar path)
+        t.add(np.array([2.0, i]), hub if i < 10 else hub + 1 + (i - 10),
+              np.zeros(1), EdgeKind.PROPAGATED, 1.0)
+    short = t.add(np.array([0.5, 0.0]), 0, np.zeros(1), EdgeKind.PROPAGATED, 0.5)
+    before = t.cost[: t.n].copy()
+    sub = t.subtree(hub)
+    delta = t.reparent(hub, short, np.ones(1), 1.0)  # 5 -> 1.5
+    assert delta == pytest.approx(3.5)
+    assert np.allclose(t.cost[sub], before[sub] - 3.5)
+    assert hub in t.children[short] and hub not in t.children[0]
+    t.check_consistency()
