@@ -1,14 +1,11 @@
-"""Fixtures of the OMPL tier (every test here is marked ``ompl``)."""
+"""The OMPL tier: every test here is marked ``ompl`` and runs with OMPL's log at "warn".
+The ``fake`` and ``query`` fixtures come from tests/conftest.py."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from elast_ompl.problem import quiet_ompl
-from elast_ompl.testing import FakeLatentModel
-
-START, GOAL = (-0.6, -0.6), (0.6, -0.6)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -20,14 +17,3 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session", autouse=True)
 def _quiet():
     quiet_ompl("warn")
-
-
-@pytest.fixture(scope="session")
-def fake() -> FakeLatentModel:
-    return FakeLatentModel()
-
-
-@pytest.fixture(scope="session")
-def query(fake):
-    z = fake.embed(np.array([START, GOAL]))
-    return z[0], z[1]

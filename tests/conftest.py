@@ -1,4 +1,5 @@
-"""Fixtures of the numpy tier: the analytic fake model and a standard query around the wall."""
+"""Fixtures shared by every tier: the analytic fake model and the standard query around its
+wall, and a fixed numpy seed per test."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from elast_ompl.testing import FakeLatentModel
 
-START, GOAL = (-0.6, -0.6), (0.6, -0.6)  # on either side of the wall at x = 0
+START, GOAL = (-0.6, -0.6), (0.6, -0.6)  # on either side of the fake's wall at x = 0
 
 
 @pytest.fixture(scope="session")
