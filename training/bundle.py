@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
@@ -174,8 +173,3 @@ def _same_env(a: str, b: str) -> bool:
     def short(x: str) -> str:
         return x.split("/")[-1].rsplit("-v", 1)[0].lower()
     return short(a) == short(b)
-
-
-def copy_bundle(src: Path, dst: Path) -> None:
-    """Copy a bundle (without any work directory)."""
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(".work"))

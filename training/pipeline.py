@@ -8,7 +8,6 @@ incomplete and refuses to load.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
@@ -75,7 +74,11 @@ def calibrate(model: TrainedLatentModel, z: np.ndarray, a: np.ndarray, z_next: n
     for i in range(0, len(z), batch):
         logd.append(model.log_density(z[i:i + batch], z_next[i:i + batch]))
         var.append(model.predictive_variance(z[i:i + batch], a[i:i + batch]))
-    logd, var = np.concatenate(logd), np.concatenate(var)
+    return _calibration(z, z_next, np.concatenate(logd), np.concatenate(var), cfg, z_all)
+
+
+def _calibration(z, z_next, logd, var, cfg: TrainCfg, z_all: np.ndarray) -> ModelCalibration:
+    """The calibration record from the scores of the data transitions z -> z_next."""
     lo, hi = z_all.min(0), z_all.max(0)
     margin = cfg.bounds_margin * (hi - lo)
     return ModelCalibration(
@@ -255,16 +258,9 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
 
 
 def _calibrate_contexts(parts, cfg: TrainCfg, z_all: np.ndarray) -> ModelCalibration:
-    per = [calibrate(mc, zz, aa, zn, cfg, z_all) for mc, zz, aa, zn in parts]
-    # pool the transitions: recompute percentiles over all contexts' scores
-    logd = np.concatenate([mc.log_density(zz, zn) for mc, zz, aa, zn in parts])
-    var = np.concatenate([mc.predictive_variance(zz, aa) for mc, zz, aa, zn in parts])
-    return dataclasses.replace(
-        per[0],
-        d_avg=float(np.mean([p.d_avg for p in per])),
-        log_density_thresholds={int(t): float(np.percentile(logd, t)) for t in cfg.tau_t_values},
-        variance_thresholds={int(t): float(np.percentile(var, t)) for t in cfg.tau_e_values},
-    )
-
-
-
+    """Calibration pooled over contexts: each transition scored under its own context."""
+    z = np.concatenate([p[1] for p in parts])
+    z_next = np.concatenate([p[3] for p in parts])
+    logd = np.concatenate([mc.log_density(zz, zn) for mc, zz, _, zn in parts])
+    var = np.concatenate([mc.predictive_variance(zz, aa) for mc, zz, aa, _ in parts])
+    return _calibration(z, z_next, logd, var, cfg, z_all)
