@@ -79,8 +79,10 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     """
     rng = np.random.default_rng(seed)
     cal = model.calibration
-    thr = cal.log_density_thresholds[int(tau_t)] if hasattr(cal, "log_density_thresholds") \
-        else None
+    if int(tau_t) not in cal.log_density_thresholds:
+        raise ValueError(f"tau_t={tau_t} is not calibrated for this model; calibrated: "
+                         f"{sorted(cal.log_density_thresholds)}")
+    thr = cal.log_density_thresholds[int(tau_t)]
     z_all = _latents_per_context(model, ds)
     n, t1, d = z_all.shape
     pos_all = ds.states[..., :2]

@@ -25,7 +25,8 @@ EXTRA_COLUMNS = ("final latent distance to goal REAL", "tree size INTEGER")
 
 def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list[str], *,
                   runs: int, out_dir: str | Path, env_id: str, time_limit: float | None = None,
-                  n_iter: int | None = None, seed: int = 0, memory_mb: float = 4096.0) -> dict:
+                  n_iter: int | None = None, seed: int = 0, memory_mb: float = 4096.0,
+                  **planner_overrides) -> dict:
     """Benchmark ``planners`` on one latent query; returns a summary dict (per planner:
     solved fraction, median time, median goal distance, median tree size)."""
     from ompl import base as ob
@@ -35,7 +36,7 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
     from elast_ompl.problem import path_to_arrays
 
     short = env_id.split("/")[-1].rsplit("-v", 1)[0]
-    cfg = ElastCfg.for_env(short, seed=seed)
+    cfg = ElastCfg.for_env(short, seed=seed, **planner_overrides)
     if n_iter is not None:
         cfg = cfg.replace(n_iter=n_iter)
     time_limit = float(time_limit) if time_limit is not None else 2.0
@@ -71,9 +72,8 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
             extra.setdefault(name, []).append(rec)
 
         bench.setPostRunEvent(post_run)
-        req = ot.Benchmark.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False) \
-            if hasattr(ot.Benchmark, "Request") else ot.Request(time_limit, memory_mb, int(runs),
-                                                                 0.5, True, False, False)
+        # time, memory, runs, progress update period, progress bar, save console, simplify
+        req = ot.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False)
         t0 = time.perf_counter()
         bench.benchmark(req)
         wall = time.perf_counter() - t0

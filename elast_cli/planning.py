@@ -179,27 +179,17 @@ def cmd_benchmark(args) -> None:
     planners = [_planner(p) for p in args.planners.split(",") if p]
     env = envs.make(env_id)
     try:
-        task = env.unwrapped.sample_task(np.random.default_rng(args.seed), args.difficulty)
+        u = env.unwrapped
+        task = u.sample_task(np.random.default_rng(args.seed), args.difficulty)
+        start_image = u.render_state(task.start, task.context)
     finally:
         env.close()
     bound = model.bind_context(task.context_image)
-    z_start = bound.encode(env_start_image(env_id, task))[0]
-    z_goal = bound.encode(task.goal_image[None])[0]
-    out = Path(args.out)
+    z_start, z_goal = bound.encode(np.stack([start_image, task.goal_image]))
     r = run_benchmark(bound, z_start, z_goal, planners, runs=args.runs,
-                      time_limit=args.time_limit, out_dir=out, env_id=env_id,
-                      n_iter=args.n_iter, seed=args.seed)
+                      time_limit=args.time_limit, out_dir=Path(args.out), env_id=env_id,
+                      n_iter=args.n_iter, seed=args.seed, **planner_overrides(args))
     print(json.dumps(r, indent=1))
-
-
-def env_start_image(env_id: str, task) -> np.ndarray:
-    import envs
-    env = envs.make(env_id)
-    try:
-        obs, _ = env.reset(seed=0, options={"task": task})
-    finally:
-        env.close()
-    return obs[None]
 
 
 def add_parsers(sub) -> None:
