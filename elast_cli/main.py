@@ -101,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--json", default=None)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--episodes", type=int, default=300)
-    d.add_argument("--tau-t", type=float, default=2.0)
+    d.add_argument("--tau-t", type=int, choices=[1, 2, 3, 5], default=2)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_diagnose)
 
