@@ -15,7 +15,7 @@ from scipy.stats import spearmanr
 from sklearn.metrics import roc_auc_score
 from sklearn.neighbors import NearestNeighbors
 
-__all__ = ["DiagnoseResult", "diagnose"]
+__all__ = ["DiagnoseResult", "diagnose", "latent_position_spearman"]
 
 log = logging.getLogger(__name__)
 
@@ -126,11 +126,8 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
                               np.r_[logd_true, logd_rand]))
     false_rej = float((logd_true < thr).mean())
 
-    # latent vs true position distance
     zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, 2)
-    i, j = rng.integers(0, len(zf), (2, n_pairs))
-    lat_sp = float(spearmanr(np.linalg.norm(zf[i] - zf[j], axis=1),
-                             np.linalg.norm(pf[i] - pf[j], axis=1)).statistic)
+    lat_sp = latent_position_spearman(zf, pf, n_pairs, rng)
 
     # graph of accepted short latent edges vs true geodesic
     sel = rng.choice(len(zf), min(n_graph, len(zf)), replace=False)
@@ -173,6 +170,15 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         wall_shortcut_pairs_3r=n_wall3, same_side_rejection_3r=same_rej3,
         same_side_pairs_3r=n_same3, latent_geodesic_spearman=lat_geo,
         near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))
+
+
+def latent_position_spearman(z: np.ndarray, pos: np.ndarray, n_pairs: int,
+                             rng: np.random.Generator) -> float:
+    """Spearman's rank correlation between latent and true-position Euclidean distances
+    over ``n_pairs`` random pairs of frames: z (N, D), pos (N, 2)."""
+    i, j = rng.integers(0, len(z), (2, n_pairs))
+    return float(spearmanr(np.linalg.norm(z[i] - z[j], axis=1),
+                           np.linalg.norm(pos[i] - pos[j], axis=1)).statistic)
 
 
 def _shortcuts(model, env, zf, pf, ctx, radius, thr, rng, max_pairs=100_000):

@@ -1,5 +1,9 @@
 """Pictures of plans and episodes: start, goal, the tree and path in a 2-D Isomap
-projection of the latent space (scikit-learn), and GIFs of executed episodes."""
+projection of the latent space (scikit-learn), and GIFs of executed episodes.
+
+The drawing helpers here (``pyplot``, ``save_figure``, ``isomap_2d``, ``draw_tree``,
+``draw_workspace``) are shared with the report figures in ``elast_cli.report_figures``.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,27 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["isomap_2d", "save_plan_figure", "save_episode_gif"]
+__all__ = ["isomap_2d", "draw_tree", "draw_workspace", "pyplot", "save_figure",
+           "save_plan_figure", "save_episode_gif"]
+
+TREE_EDGE_COLOUR = "#9ab"
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend: figures go to files, never to a display."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save_figure(fig, path: str | Path, dpi: int = 90) -> Path:
+    """Write ``fig`` to ``path`` (making its folder), close it and return the Path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+    return path
 
 
 def isomap_2d(fit_points: np.ndarray, *others: np.ndarray, n_fit: int = 1200,
@@ -22,12 +46,36 @@ def isomap_2d(fit_points: np.ndarray, *others: np.ndarray, n_fit: int = 1200,
     return [iso.transform(x) if len(x) else np.zeros((0, 2)) for x in (fit_points, *others)]
 
 
+def draw_tree(ax, xy: np.ndarray, parent: np.ndarray, colour: str = TREE_EDGE_COLOUR,
+              lw: float = 0.4, zorder: float = 1) -> None:
+    """The edges parent -> node of a tree whose nodes lie at ``xy`` (N, 2); ``parent`` (N,)
+    with -1 at the root (``TreeSnapshot.parent``)."""
+    from matplotlib.collections import LineCollection
+    child = np.flatnonzero(parent >= 0)
+    segs = np.stack([xy[parent[child]], xy[child]], axis=1)  # (E, 2, 2)
+    ax.add_collection(LineCollection(segs, colors=colour, linewidths=lw, zorder=zorder))
+    ax.autoscale_view()
+
+
+def draw_workspace(ax, env, context: np.ndarray | None = None,
+                   image: np.ndarray | None = None, ticks: bool = False) -> None:
+    """The top-down picture of a block environment (``context_image``: walls, no block, or
+    ``image``) in workspace coordinates, x right and y up, so positions plot directly."""
+    base = env.unwrapped
+    H = base.cfg.half_size
+    img = base.context_image(context) if image is None else image
+    ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest", zorder=0)
+    ax.set_xlim(-H, H)
+    ax.set_ylim(-H, H)
+    ax.set_aspect("equal")
+    if not ticks:
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+
 def save_plan_figure(path: str | Path, model, task, episode, title: str = "") -> Path:
     """start | goal | final state | tree (first plan) and path in Isomap."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    path = Path(path)
+    plt = pyplot()
     plan = episode.plans[0] if episode.plans else None
     fig, ax = plt.subplots(1, 4, figsize=(13, 3.4), gridspec_kw={"width_ratios": [1, 1, 1, 1.6]})
     start = episode.observations[0] if episode.observations else task.goal_image
@@ -45,9 +93,7 @@ def save_plan_figure(path: str | Path, model, task, episode, title: str = "") ->
         fit = tree.states if tree is not None else np.concatenate([plan.latents, executed])
         pts, path_xy, exec_xy = isomap_2d(fit, plan.latents, executed)
         if tree is not None:
-            for i in np.flatnonzero(tree.parent >= 0)[:4000]:
-                p = tree.parent[i]
-                a.plot([pts[p, 0], pts[i, 0]], [pts[p, 1], pts[i, 1]], color="#9ab", lw=0.4)
+            draw_tree(a, pts, tree.parent)
         a.plot(path_xy[:, 0], path_xy[:, 1], color="tab:orange", lw=2, label="first plan")
         a.plot(exec_xy[:, 0], exec_xy[:, 1], color="tab:red", lw=1, ls="--", label="executed")
         a.scatter(*path_xy[0], c="g", s=40, zorder=3, label="start")
@@ -63,10 +109,7 @@ def save_plan_figure(path: str | Path, model, task, episode, title: str = "") ->
     res = "success" if episode.success else "failure"
     fig.suptitle(f"{title}: {res} in {episode.steps} steps")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def save_episode_gif(path: str | Path, observations: list[np.ndarray],

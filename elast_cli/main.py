@@ -42,6 +42,32 @@ def cmd_train(args) -> None:
           f"{args.out}: {per}")
 
 
+def cmd_train_baseline(args) -> None:
+    import envs
+    from training import (
+        BundleError,
+        as_training_data,
+        baseline_profile,
+        train_gcbc,
+        train_visual_gcbc,
+    )
+    env_id = resolve_env(args.env)
+    try:
+        ds = envs.load_dataset(args.data, env_id)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        raise SystemExit(f"error: {e}") from None
+    data = as_training_data(ds)
+    cfg = baseline_profile(args.profile, args.kind)
+    trainer = train_gcbc if args.kind == "gcbc" else train_visual_gcbc
+    try:
+        r = trainer(data, args.model, cfg, seed=args.seed, progress=not args.quiet,
+                    overwrite=args.overwrite, threads=args.threads)
+    except (BundleError, FileExistsError) as e:
+        raise SystemExit(f"error: {e}") from None
+    print(f"trained {args.kind} for {env_id} ({args.profile}, seed {args.seed}) -> "
+          f"{r.out_dir}: {r.seconds:.0f} s")
+
+
 def cmd_diagnose(args) -> None:
     import tempfile
 
@@ -95,6 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
+    b = sub.add_parser("train-baseline", help="train a GCBC baseline beside a model bundle "
+                       "(appendix C.3 on its latents, C.7 on images)")
+    b.add_argument("env")
+    b.add_argument("--data", required=True)
+    b.add_argument("--model", required=True,
+                   help="the bundle; the baseline is stored in BUNDLE/baselines/KIND")
+    b.add_argument("--kind", choices=["gcbc", "visual_gcbc"], required=True)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    b.add_argument("--threads", type=int, default=None)
+    b.add_argument("--overwrite", action="store_true")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_train_baseline)
+
     d = sub.add_parser("diagnose", help="quality figures on fresh held-out data")
     d.add_argument("env")
     d.add_argument("--model", default=None)
@@ -105,8 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_diagnose)
 
-    from elast_cli import planning
+    from elast_cli import planning, report
     planning.add_parsers(sub)
+    report.add_parser(sub)
     return p
 
 

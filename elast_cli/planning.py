@@ -12,20 +12,37 @@ from pathlib import Path
 
 import numpy as np
 
-from elast_cli.common import load_model, resolve_env, short_name, write_json
+from elast_cli.common import (
+    default_model_path,
+    load_model,
+    resolve_env,
+    short_name,
+    write_json,
+)
 
 __all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
 
 log = logging.getLogger(__name__)
 
-#: CLI names -> elast_ompl planner names
+#: CLI names -> elast_ompl planner names (OMPL planners) or baseline names (appendix C)
 PLANNER_ALIASES = {"elast": "elast", "rrt": "rrt", "est": "est", "kpiece": "kpiece1",
-                   "kpiece1": "kpiece1"}
+                   "kpiece1": "kpiece1", "cem": "cem", "collocation": "collocation",
+                   "gcbc": "gcbc", "visual_gcbc": "visual_gcbc"}
+BASELINES = ("cem", "collocation", "gcbc", "visual_gcbc")
+
+#: ELAST ablations (appendix D.2-D.5) as ElastCfg overrides. The beta-VAE ablations (D.1)
+#: are models, not planner settings: pass a bundle trained with `elast train --encoder vae`.
+ABLATIONS: dict[str, dict] = {
+    "no_rejection": {"use_rejection": False},  # D.2
+    "single_model": {"single_model": True},  # D.3
+    "no_rewire": {"rewire": False},  # D.4
+    "no_sparse": {"p_sparse": 0.0, "p_uniform": 0.98},  # D.5: p_sparse = 0 (Fig. 18's rule)
+}
 
 
 def planner_overrides(args) -> dict:
-    """ElastCfg fields set on the command line."""
-    out = {}
+    """ElastCfg fields set on the command line (an --ablation first, flags over it)."""
+    out = dict(ablation_overrides(getattr(args, "ablation", None)))
     if getattr(args, "tau_t", None) is not None:
         out["tau_t"] = args.tau_t
     if getattr(args, "tau_e", None) is not None:
@@ -34,6 +51,64 @@ def planner_overrides(args) -> dict:
     if tol is not None:
         out["edge_replay_tol"] = None if str(tol).lower() == "none" else float(tol)
     return out
+
+
+def ablation_overrides(name: str | None) -> dict:
+    if name in (None, "", "none"):
+        return {}
+    try:
+        return ABLATIONS[name]
+    except KeyError:
+        raise SystemExit(f"error: unknown ablation {name!r}; choose from {sorted(ABLATIONS)} "
+                         "(the beta-VAE ablations are models: --model runs/BlockS_vae)") from None
+
+
+def cem_overrides(args) -> dict:
+    """CEMCfg fields set on the command line."""
+    out = {}
+    for flag, name in (("cem_iterations", "iterations"), ("cem_horizon", "horizon"),
+                       ("cem_candidates", "candidates"), ("cem_elite", "elite")):
+        v = getattr(args, flag, None)
+        if v is not None:
+            out[name] = v
+    return out
+
+
+def make_controller(planner: str, model_path: Path | None, env_id: str, seed: int = 0,
+                    cem: dict | None = None, collocation: dict | None = None):
+    """The baseline controller for ``planner`` (cem, collocation, gcbc, visual_gcbc)."""
+    from elast_ompl.baselines import (
+        CEMCfg,
+        CEMController,
+        CollocationCfg,
+        CollocationController,
+        GoalPolicyController,
+    )
+    short = short_name(env_id)
+    n_replan = 3 if short == "Hammer" else 25  # C.1: 3 in Hammer, 25 elsewhere
+    try:
+        if planner == "cem":
+            return CEMController(CEMCfg(n_replan=n_replan, seed=seed, **(cem or {})))
+        if planner == "collocation":
+            return CollocationController(CollocationCfg(n_replan=n_replan,
+                                                        **(collocation or {})))
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    from training import BundleError, load_goal_policy
+    path = Path(model_path) if model_path else default_model_path(env_id)
+    try:
+        return GoalPolicyController(load_goal_policy(path, planner, env_id=env_id))
+    except BundleError as e:
+        raise SystemExit(f"error: {e}") from None
+
+
+def single_thread() -> None:
+    """One BLAS and one torch thread: planning calls are small matrix products, and
+    threaded BLAS on a busy machine is up to 50x slower for them (measured here)."""
+    import torch
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
+    torch.set_num_threads(1)
 
 
 def _planner(name: str) -> str:
@@ -67,13 +142,22 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
                           keep_observations=keep_observations)
 
 
-def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None):
-    """Sample the test case of ``case_seed`` and run one MPC episode on it."""
+def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None,
+             controller=None):
+    """Sample the test case of ``case_seed`` and run one MPC episode on it (with the
+    baseline ``controller`` when given, else the OMPL ``planner``)."""
     from elast_ompl import run_episode
+    from elast_ompl.baselines import run_baseline_episode
     u = env.unwrapped
     task = u.sample_task(np.random.default_rng(case_seed), difficulty)
-    ep = run_episode(env, model, task.goal_image, cfg.replace(seed=case_seed), planner=planner,
-                     context_image=task.context_image, reset_options={"task": task})
+    cfg = cfg.replace(seed=case_seed)
+    if controller is not None:
+        ep = run_baseline_episode(env, model, task.goal_image, controller, cfg,
+                                  context_image=task.context_image,
+                                  reset_options={"task": task})
+    else:
+        ep = run_episode(env, model, task.goal_image, cfg, planner=planner,
+                         context_image=task.context_image, reset_options={"task": task})
     pos = np.asarray(ep.infos[-1]["state"][:2]) if ep.infos else task.start
     return task, ep, float(np.linalg.norm(pos - task.goal))
 
@@ -86,11 +170,15 @@ def cmd_plan(args) -> None:
     planner = _planner(args.planner)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   **planner_overrides(args))
+    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
+                  if planner in BASELINES else None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    single_thread()
     env = envs.make(env_id)
     try:
-        task, ep, dist = run_case(env, model, planner, cfg, args.seed, args.difficulty)
+        task, ep, dist = run_case(env, model, planner, cfg, args.seed, args.difficulty,
+                                  controller)
     finally:
         env.close()
     from elast_cli.figures import save_episode_gif, save_plan_figure
@@ -117,20 +205,23 @@ def cmd_plan(args) -> None:
 # --- elast evaluate ---------------------------------------------------------------
 def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty: str | None,
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
-             **planner_overrides) -> dict:
-    """Success rate of ``planner`` over ``cases`` test cases (case i uses seed + i)."""
+             controller=None, first_case: int = 0, **planner_overrides) -> dict:
+    """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
+    i from ``first_case``); a baseline runs through its ``controller`` (make_controller)."""
     from tqdm.auto import tqdm
 
     import envs
     cfg = mpc_cfg(env_id, n_iter, time_limit, seed, **planner_overrides)
+    single_thread()
     env = envs.make(env_id)
     rows: list[CaseResult] = []
     t0 = time.perf_counter()
     try:
-        bar = tqdm(range(cases), desc=f"evaluate {planner}", disable=not progress)
+        bar = tqdm(range(first_case, first_case + cases), desc=f"evaluate {planner}",
+                   disable=not progress)
         for i in bar:
             s = seed * 100_000 + i
-            _, ep, dist = run_case(env, model, planner, cfg, s, difficulty)
+            _, ep, dist = run_case(env, model, planner, cfg, s, difficulty, controller)
             rows.append(CaseResult(i, s, bool(ep.success), int(ep.steps), ep.end_reason,
                                    [float(t) for t in ep.planning_times], int(ep.n_approximate),
                                    dist))
@@ -142,7 +233,8 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
     steps_ok = [r.steps for r in rows if r.success]
     return {
         "env_id": env_id, "planner": planner, "difficulty": difficulty, "seed": seed,
-        "n_cases": cases, "n_iter": cfg.planner.n_iter, "time_limit_s": time_limit,
+        "n_cases": cases, "first_case": first_case, "n_iter": cfg.planner.n_iter,
+        "time_limit_s": time_limit,
         "n_replan": cfg.n_replan, "n_max": cfg.n_max,
         "success_rate": float(succ.mean()) if len(succ) else 0.0,
         "steps_success_mean": float(np.mean(steps_ok)) if steps_ok else None,
@@ -150,24 +242,61 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "planning_time_p10_s": float(np.percentile(times, 10)) if len(times) else None,
         "planning_time_p90_s": float(np.percentile(times, 90)) if len(times) else None,
         "n_queries": int(len(times)), "wall_s": time.perf_counter() - t0,
-        "planner_cfg": dataclasses.asdict(cfg.planner),
+        "planner_cfg": (dataclasses.asdict(controller.cfg) if controller is not None
+                        and hasattr(controller, "cfg") else
+                        {} if controller is not None else dataclasses.asdict(cfg.planner)),
         "cases": [r.__dict__ for r in rows],
     }
 
 
-def cmd_evaluate(args) -> None:
+def evaluate_from_args(args) -> dict:
+    """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry)."""
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
-    res = evaluate(env_id, model, _planner(args.planner), args.cases, args.seed,
+    planner = _planner(args.planner)
+    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
+                  if planner in BASELINES else None)
+    res = evaluate(env_id, model, planner, args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
-                   progress=not args.quiet, **planner_overrides(args))
+                   progress=not args.quiet, controller=controller,
+                   first_case=args.first_case, **planner_overrides(args))
+    res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
+    return res
+
+
+def replay_cases(args, cases: list[int], keep_observations: bool = False) -> list:
+    """Rerun test cases of an `elast evaluate` command line (episodes are deterministic
+    under their seeds): [(task, EpisodeResult)], for pictures of stored results."""
+    import envs
+    env_id = resolve_env(args.env)
+    model = load_model(env_id, args.model)
+    planner = _planner(args.planner)
+    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
+                  if planner in BASELINES else None)
+    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
+                  keep_observations=keep_observations, **planner_overrides(args))
+    single_thread()
+    env = envs.make(env_id)
+    try:
+        out = []
+        for i in cases:
+            task, ep, _ = run_case(env, model, planner, cfg, args.seed * 100_000 + i,
+                                   args.difficulty, controller)
+            out.append((task, ep))
+        return out
+    finally:
+        env.close()
+
+
+def cmd_evaluate(args) -> None:
+    res = evaluate_from_args(args)
     res["command"] = "elast " + " ".join(sys.argv[1:]) if sys.argv else ""
     if args.json:
         write_json(args.json, res)
-    print(f"{short_name(env_id)} {args.difficulty or 'default'} {args.planner}: success "
-          f"{res['success_rate']:.2f} over {res['n_cases']} cases; planning time median "
-          f"{res['planning_time_median_s'] or 0:.3f} s")
+    print(f"{short_name(res['env_id'])} {args.difficulty or 'default'} {args.planner}: "
+          f"success {res['success_rate']:.2f} over {res['n_cases']} cases; planning time "
+          f"median {res['planning_time_median_s'] or 0:.3f} s")
 
 
 # --- elast benchmark --------------------------------------------------------------
@@ -206,17 +335,26 @@ def add_parsers(sub) -> None:
         p.add_argument("--tau-e", type=int, default=None, help="variance percentile (95,98,99)")
         p.add_argument("--edge-replay-tol", default=None,
                        help="executability tolerance of policy edges in d_avg, or 'none'")
+        p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
+                       help="an ELAST ablation of appendix D.2-D.5")
+        for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
+                           ("elite", "elite size")):
+            p.add_argument(f"--cem-{name}", type=int, default=None,
+                           help=f"CEM {what} (default: appendix Table 7)")
 
+    names = sorted(set(PLANNER_ALIASES) - {"kpiece1"})
     p = sub.add_parser("plan", help="one MPC episode, with a picture and a GIF")
     common(p)
-    p.add_argument("--planner", default="elast")
+    p.add_argument("--planner", default="elast", help=f"one of {names}")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("evaluate", help="success rate over many test cases")
     common(e)
-    e.add_argument("--planner", default="elast")
+    e.add_argument("--planner", default="elast", help=f"one of {names}")
     e.add_argument("--cases", type=int, default=100)
+    e.add_argument("--first-case", type=int, default=0,
+                   help="index of the first test case (case i has seed seed * 100000 + i)")
     e.add_argument("--json", default=None)
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_evaluate)

@@ -249,6 +249,17 @@ class FakeLatentModel:
             out[:] = np.nan
         return out.astype(np.float32)
 
+    def predict_mean_vjp(self, z: np.ndarray, a: np.ndarray,
+                         g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact VJP of the ensemble mean (the members' offsets cancel in the mean)."""
+        p = self.positions(z)
+        a = np.asarray(a, np.float64)
+        inner = p + self.world.step * np.clip(a, -1.0, 1.0)
+        gp = (np.asarray(g, np.float64) @ self._embed) * (np.abs(inner) < 1.0)
+        gz = gp @ self._embed.T
+        ga = gp * self.world.step * (np.abs(a) < 1.0)
+        return gz.astype(np.float32), ga.astype(np.float32)
+
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         z, z_next = np.asarray(z, np.float32), np.asarray(z_next, np.float32)
         p, q = self.positions(z), self.positions(z_next)

@@ -7,6 +7,7 @@ A bundle is a directory::
     calibration.json   METHOD.md section 3: d_avg, r_neigh, r_discard, bounds, thresholds
     fingerprint.json   the training dataset's identity (env, seed, size, shard checksums)
     metrics/*.csv      per-step training metrics of every stage
+    baselines/<kind>/  optional GCBC baselines trained beside it (``training.gcbc``)
 
 ``config.json`` is written last and atomically, so an interrupted write never leaves a
 bundle that loads. Loading checks the checksum and the module shapes against the config.
@@ -169,7 +170,10 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
                                 np.asarray(conf["action_high"], np.float32), calib)
 
 
+def _short_env(env_id: str) -> str:
+    """'elast/BlockS-v0' -> 'BlockS'."""
+    return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
 def _same_env(a: str, b: str) -> bool:
-    def short(x: str) -> str:
-        return x.split("/")[-1].rsplit("-v", 1)[0].lower()
-    return short(a) == short(b)
+    return _short_env(a).lower() == _short_env(b).lower()

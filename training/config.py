@@ -3,6 +3,8 @@
 Profiles: ``paper`` follows appendix A.1.3 (encoder 5e4 iterations, dynamics and policy
 5e5, density 1.5e5, batch 64); ``quick`` is the budget that trains every BlockS model in
 about ten minutes on a 2-core CPU while meeting the quality targets (docs/MODELS.md).
+``baseline_profile`` gives the same budgets to the behavioural-cloning baselines: the
+latent GCBC trains like the policy, the visual GCBC like the encoder.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from dataclasses import dataclass, field
 
 __all__ = [
     "EncoderCfg", "EnsembleCfg", "DensityCfg", "PolicyCfg", "VAECfg", "ContextAECfg",
-    "TrainCfg", "profile",
+    "TrainCfg", "profile", "GCBCCfg", "VisualGCBCCfg", "BASELINE_KINDS", "baseline_profile",
 ]
 
 
@@ -180,3 +182,54 @@ def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
         density=dataclasses.replace(cfg.density, hidden=hidden),
         policy=dataclasses.replace(cfg.policy, hidden=hidden),
     )
+
+
+# --- behavioural-cloning baselines (appendix C.3, C.7) ----------------------------------
+
+
+@dataclass(frozen=True)
+class GCBCCfg:
+    """CPC-GCBC (appendix C.3): pi(a | z_t, z_goal[, c]) on a bundle's frozen CPC latents,
+    regressed (MSE) on the data action a_t, with goals z_goal = z_{t+k}, k ~ U{1..T-t}."""
+
+    #: four hidden layers of 64 (appendix C.3). Smaller nets underfit: for far goals a_t
+    #: is a noisy function of (z_t, z_goal), and the net falls back to the mean action.
+    hidden: tuple[int, ...] = (64, 64, 64, 64)
+    #: too small: noisy gradients on those noisy targets; too big: fewer updates per second.
+    batch_size: int = 64
+    #: the policy's budget. Too few: still close to the mean action; far more than the
+    #: data's (start, goal) pairs support: overfits the training trajectories.
+    iterations: int = 20000
+    #: the policy's rate; too big: the MSE oscillates, too small: needs more iterations.
+    lr: float = 1e-3
+
+
+@dataclass(frozen=True)
+class VisualGCBCCfg:
+    """Visual GCBC (appendix C.7): the Table 2 CNN on [image, goal image(, context image)]
+    stacked as channels, regressed (MSE) on a_t, goals sampled as for GCBCCfg."""
+
+    #: samples per step; each costs two (three with context) images through the CNN, so
+    #: an iteration costs about an encoder iteration at k=1.
+    batch_size: int = 64
+    #: the encoder's budget: the CNN must learn from pixels what the latent GCBC gets from
+    #: the encoder. Too few: it predicts about the mean action.
+    iterations: int = 1500
+    #: the encoder's rate; a CNN on raw pixels is less forgiving of a big rate than an MLP.
+    lr: float = 3e-4
+
+
+#: the baselines' names in configs, on disk (``<bundle>/baselines/<kind>/``) and in the CLI.
+BASELINE_KINDS = ("gcbc", "visual_gcbc")
+
+
+def baseline_profile(name: str, kind: str) -> GCBCCfg | VisualGCBCCfg:
+    """The ``quick``, ``paper`` (or test-only ``tiny``) config of baseline ``kind``."""
+    if kind not in BASELINE_KINDS:
+        raise ValueError(f"unknown baseline kind {kind!r}; use one of {BASELINE_KINDS}")
+    train = profile(name)  # the budgets of the policy and the encoder of the same profile
+    if kind == "gcbc":
+        return GCBCCfg(batch_size=train.policy.batch_size, iterations=train.policy.iterations,
+                       lr=train.policy.lr)
+    return VisualGCBCCfg(batch_size=train.encoder.batch_size,
+                         iterations=train.encoder.iterations, lr=train.encoder.lr)

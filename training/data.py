@@ -61,6 +61,12 @@ class TrainingData:
             return None
         return self.context_images.mean(0, dtype=np.float64).astype(np.float32)
 
+    def context_pixel_std(self) -> float:
+        """Std of (context image - mean context image) in [0, 1] units; 1 without context."""
+        if self.context_images is None:
+            return 1.0
+        return float((self.context_images / 255.0 - self.mean_context_image() / 255.0).std())
+
     # --- batch samplers ---------------------------------------------------------------
     def sample_windows(self, batch: int, k: int, contexts_per_batch: int = 1):
         """(episode, t) index arrays of ``batch`` windows of k+1 frames, and context group
@@ -81,6 +87,15 @@ class TrainingData:
             ep, groups = np.concatenate(eps), np.concatenate(grp)
         t = torch.randint(0, T - k + 1, (len(ep),)).numpy()
         return ep, t, groups
+
+    def sample_goals(self, batch: int):
+        """(episode, t, t_goal) index arrays of ``batch`` samples with a future goal of the
+        same trajectory: t ~ U{0..T-1}, t_goal = t + k with k ~ U{1..T-t} (appendix C.3)."""
+        n, T = self.n_episodes, self.horizon
+        ep = torch.randint(0, n, (batch,)).numpy()
+        t = torch.randint(0, T, (batch,))
+        k = 1 + (torch.rand(batch) * (T - t)).long().clamp_(max=T - t - 1)
+        return ep, t.numpy(), (t + k).numpy()
 
     def windows(self, ep: np.ndarray, t: np.ndarray, k: int):
         """Images (B, k+1, H, W, 3) uint8 and actions (B, k, A) of the given windows."""

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,7 +16,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["FitResult", "fit", "atomic_torch_save"]
+__all__ = ["FitResult", "fit", "atomic_torch_save", "prepare_work_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +36,27 @@ def atomic_torch_save(obj, path: Path) -> None:
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def prepare_work_dir(work: Path, stamp: dict, overwrite: bool) -> None:
+    """Create ``work`` for a resumable run identified by ``stamp`` (its config, data...).
+
+    An interrupted run with the same stamp is resumed; one with another stamp is refused
+    unless ``overwrite``, which starts over.
+    """
+    work = Path(work)
+    path = work / "train_cfg.json"
+    if path.exists() and not overwrite:
+        if json.loads(path.read_text()) != json.loads(json.dumps(stamp)):
+            raise RuntimeError(
+                f"{work} holds an interrupted training run with another config or dataset; "
+                "rerun with the same arguments to resume it, or pass --overwrite to start over")
+    elif path.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(stamp, indent=1))
     os.replace(tmp, path)
 
 

@@ -14,12 +14,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.config import DensityCfg, EncoderCfg, EnsembleCfg, PolicyCfg, VAECfg
+from training.config import DensityCfg, EncoderCfg, EnsembleCfg, GCBCCfg, PolicyCfg, VAECfg
 from training.nets import MLP, ConvDecoder, ConvEncoder, EnsembleMLP
 
 __all__ = [
     "ImageNormaliser", "CPCEncoder", "VAEEncoder", "ContextAE", "DynamicsEnsemble",
-    "TransitionDensity", "Policy",
+    "TransitionDensity", "Policy", "GCBCPolicy", "VisualGCBCPolicy",
 ]
 
 
@@ -199,4 +199,47 @@ class Policy(nn.Module):
 
     def loss(self, z, z_next, a, c=None):
         err = (self(z, z_next, c) - a).pow(2).sum(-1).mean()
+        return err, {"mse": err.item()}
+
+
+class GCBCPolicy(nn.Module):
+    """CPC-GCBC pi(a | z, z_goal[, c]) (appendix C.3): behavioural cloning on the latents
+    of a trained encoder, the goal a future latent of the same trajectory."""
+
+    def __init__(self, cfg: GCBCCfg, latent_dim: int, action_dim: int, ctx_dim: int = 0):
+        super().__init__()
+        self.cfg = cfg
+        self.net = MLP(2 * latent_dim + ctx_dim, action_dim, cfg.hidden)
+
+    def forward(self, z, z_goal, c=None):
+        inp = [z, z_goal] if c is None else [z, z_goal, c]
+        return self.net(torch.cat(inp, -1))
+
+    def loss(self, z, z_goal, a, c=None):
+        err = (self(z, z_goal, c) - a).pow(2).sum(-1).mean()
+        return err, {"mse": err.item()}
+
+
+class VisualGCBCPolicy(nn.Module):
+    """Visual GCBC (appendix C.7): the Table 2 CNN on the current and goal image (and the
+    context image) stacked as channels -> action. Takes uint8 (B, H, W, 3) tensors and
+    normalises them itself, like the encoder, so the mean images travel with the weights."""
+
+    def __init__(self, action_dim: int, mean_image: np.ndarray, pixel_std: float = 1.0,
+                 context_mean_image: np.ndarray | None = None, context_pixel_std: float = 1.0):
+        super().__init__()
+        self.has_context = context_mean_image is not None
+        self.normaliser = ImageNormaliser(mean_image, pixel_std)
+        if self.has_context:
+            self.context_normaliser = ImageNormaliser(context_mean_image, context_pixel_std)
+        self.net = ConvEncoder(9 if self.has_context else 6, action_dim)
+
+    def forward(self, images, goal_images, context_images=None):
+        x = [self.normaliser(images), self.normaliser(goal_images)]
+        if context_images is not None:
+            x.append(self.context_normaliser(context_images))
+        return self.net(torch.cat(x, 1))
+
+    def loss(self, images, goal_images, a, context_images=None):
+        err = (self(images, goal_images, context_images) - a).pow(2).sum(-1).mean()
         return err, {"mse": err.item()}

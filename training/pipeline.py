@@ -8,7 +8,6 @@ incomplete and refuses to load.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -22,7 +21,7 @@ import torch
 from training.bundle import build_modules, runtime_from_modules, write_bundle
 from training.config import TrainCfg
 from training.data import TrainingData
-from training.fit import fit
+from training.fit import fit, prepare_work_dir
 from training.runtime import ModelCalibration, TrainedLatentModel
 
 __all__ = ["TrainResult", "train", "encode_dataset", "calibrate"]
@@ -89,23 +88,6 @@ def _calibration(z, z_next, logd, var, cfg: TrainCfg, z_all: np.ndarray) -> Mode
     )
 
 
-def _check_work_dir(work: Path, cfg: TrainCfg, data: TrainingData, overwrite: bool) -> None:
-    stamp = work / "train_cfg.json"
-    want = {"cfg": cfg.to_dict(), "env_id": data.env_id, "fingerprint": data.fingerprint}
-    if stamp.exists() and not overwrite:
-        have = json.loads(stamp.read_text())
-        if have != json.loads(json.dumps(want)):
-            raise RuntimeError(
-                f"{work} holds an interrupted training run with another config or dataset; "
-                "rerun with the same arguments to resume it, or pass --overwrite to start over")
-    elif stamp.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
-    tmp = stamp.with_suffix(".tmp")
-    tmp.write_text(json.dumps(want, indent=1))
-    os.replace(tmp, stamp)
-
-
 def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: bool = True,
           overwrite: bool = False, threads: int | None = None) -> TrainResult:
     """Train, calibrate and save a bundle to ``out_dir``; resumes an interrupted run."""
@@ -116,20 +98,19 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if threads:
         torch.set_num_threads(threads)
     work = out / ".work"
-    _check_work_dir(work, cfg, data, overwrite)
+    prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": data.env_id,
+                            "fingerprint": data.fingerprint}, overwrite)
     _seed_all(cfg.seed)
     t_start = time.perf_counter()
     times: dict[str, float] = {}
     finals: dict[str, dict] = {}
     mean_img = data.mean_image()
-    ctx_mean = data.mean_context_image()
-    ctx_std = 1.0
-    if ctx_mean is not None:
-        ctx_std = float((data.context_images / 255.0 - ctx_mean / 255.0).std())
     m = build_modules(cfg, action_dim=data.action_dim, mean_image=mean_img,
-                      context_mean_image=ctx_mean, step_mean=np.zeros(cfg.encoder.latent_dim),
+                      context_mean_image=data.mean_context_image(),
+                      step_mean=np.zeros(cfg.encoder.latent_dim),
                       step_std=np.ones(cfg.encoder.latent_dim),
-                      pixel_std=data.pixel_std(mean_img), context_pixel_std=ctx_std)
+                      pixel_std=data.pixel_std(mean_img),
+                      context_pixel_std=data.context_pixel_std())
     norm, ctx_norm = m["normaliser"], m.get("context_normaliser")
 
     def run(stage, module, step, iters, lr):

@@ -87,6 +87,26 @@ class NumpyEnsemble:
                 _leaky(x)
         return x
 
+    def mean_vjp(self, x: np.ndarray, g: np.ndarray,
+                 members: tuple[int, ...] | None = None) -> np.ndarray:
+        """g (B, out) -> (B, in): the gradient of g . mean over ``members`` of f_m(x)."""
+        masks, h = [], x
+        last = len(self.layers) - 1
+        for i, (w, b) in enumerate(self.layers):
+            h = np.matmul(h, w) + b
+            if i < last:
+                masks.append(h > 0)
+                h = np.where(masks[-1], h, 0.2 * h)
+        sel = np.zeros(self.n_members, np.float32)
+        idx = list(members) if members else list(range(self.n_members))
+        sel[idx] = 1.0 / len(idx)
+        gh = sel[:, None, None] * np.asarray(g, np.float32)[None]
+        for i in range(last, -1, -1):
+            if i < last:
+                gh = gh * np.where(masks[i], 1.0, 0.2).astype(np.float32)
+            gh = np.matmul(gh, np.swapaxes(self.layers[i][0], 1, 2))
+        return gh.sum(0)
+
 
 def _check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
     x = np.asarray(x)
@@ -142,6 +162,12 @@ class TrainedLatentModel:
         self.calibration = calibration
 
     # --- context --------------------------------------------------------------------
+    @property
+    def context_vector(self) -> np.ndarray | None:
+        """(C,) float32 context-AE vector of the bound context image (a copy), or None when
+        no context is bound or the model takes none."""
+        return None if self._c is None else self._c.copy()
+
     def bind_context(self, context_image: np.ndarray | None) -> "TrainedLatentModel":
         if not self.has_context:
             if context_image is not None:
@@ -214,6 +240,38 @@ class TrainedLatentModel:
         out += z
         return _check_out("dynamics ensemble", out)
 
+    def rollout(self, z0: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Ensemble-mean rollouts: z0 (B, D), actions (B, H, A) -> (B, H + 1, D), in one
+        call (CEM's hot loop: no per-step checks or Python round trips)."""
+        self._need_context()
+        z0 = _check_batch("z0", z0, self.latent_dim)
+        actions = np.asarray(actions, np.float32)
+        if actions.ndim != 3 or actions.shape[0] != len(z0) or actions.shape[2] != self.action_dim:
+            raise ValueError(f"actions must have shape ({len(z0)}, H, {self.action_dim}), "
+                             f"got {actions.shape}")
+        if not np.isfinite(actions).all():
+            raise ValueError("actions contain NaN or inf")
+        b, h, _ = actions.shape
+        out = np.empty((b, h + 1, self.latent_dim), np.float32)
+        out[:, 0] = z0
+        for t in range(h):
+            y = self._ensemble(self._with_c(out[:, t], actions[:, t]))
+            if self._members is not None:
+                y = y[list(self._members)]
+            out[:, t + 1] = out[:, t] + y.mean(0)
+        return _check_out("dynamics ensemble", out)
+
+    def predict_mean_vjp(self, z: np.ndarray, a: np.ndarray,
+                         g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """g (B, D) . d mean_m(z + f_m(z, a)) / d(z, a) -> (gz (B, D), ga (B, A))."""
+        self._need_context()
+        z = _check_batch("z", z, self.latent_dim)
+        a = _check_batch("a", a, self.action_dim)
+        g = _check_batch("g", g, self.latent_dim)
+        gx = self._ensemble.mean_vjp(self._with_c(z, a), g, self._members)
+        d = self.latent_dim
+        return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(np.float32)
+
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         """(B,) log p(z'|z) up to a constant: NCE logit + log p_n(z'|z)."""
         self._need_context()
@@ -238,14 +296,14 @@ class TrainedLatentModel:
         return self.predict(z, a).var(0).mean(-1)
 
 
-def _check_images(images: np.ndarray) -> np.ndarray:
+def _check_images(images: np.ndarray, name: str = "images") -> np.ndarray:
     images = np.asarray(images)
     if images.ndim == 3:
-        raise ValueError(f"images must be a batch (B, 64, 64, 3); got one image {images.shape}:"
-                         " pass images[None]")
+        raise ValueError(f"{name} must be a batch (B, 64, 64, 3); got one image "
+                         f"{images.shape}: pass {name}[None]")
     if images.ndim != 4 or images.shape[1:] != (64, 64, 3):
-        raise ValueError(f"images must have shape (B, 64, 64, 3), got {images.shape}")
+        raise ValueError(f"{name} must have shape (B, 64, 64, 3), got {images.shape}")
     if images.dtype != np.uint8:
-        raise ValueError(f"images must be uint8 RGB (0-255), got dtype {images.dtype}; "
+        raise ValueError(f"{name} must be uint8 RGB (0-255), got dtype {images.dtype}; "
                          "convert with (img * 255).astype(np.uint8) if they are floats in [0, 1]")
     return np.ascontiguousarray(images)

@@ -170,12 +170,15 @@ class EnvDefaults:
 
 
 # Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of
-# BlockParam; the appendix gives it no numbers of its own, so it takes BlockParam's.
+# BlockParam; the appendix gives it no numbers of its own, so it takes BlockParam's n_iter
+# and n_replan, and the 100 steps of its environment's limit: its 4x4 box with start and goal
+# at least 3 apart needs more steps than BlockParam's 50 (its test cases are sampled to be
+# solvable within that limit).
 PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     "BlockS": EnvDefaults(n_iter=10000, n_replan=50, n_max=100),
     "BlockAsym": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
     "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
-    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
     "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),

@@ -26,3 +26,11 @@ def tiny_bundle(tmp_path_factory, dot_data):
     out = tmp_path_factory.mktemp("bundle") / "dot"
     train(dot_data, out, profile("tiny"), progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_ctx_bundle(tmp_path_factory, dot_ctx_data):
+    from training import profile, train
+    out = tmp_path_factory.mktemp("bundle") / "dot_ctx"
+    train(dot_ctx_data, out, profile("tiny", use_context=True), progress=False)
+    return out

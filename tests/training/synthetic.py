@@ -17,6 +17,16 @@ def render_dot(pos: np.ndarray, size: int = 64, wall_x: float | None = None) -> 
     return img
 
 
+def dot_position(images: np.ndarray) -> np.ndarray:
+    """(B, 64, 64, 3) images of ``render_dot`` -> (B, 2) float32 dot positions in [-1, 1]:
+    the true state, read back off the image (up to pixel rounding)."""
+    red = (images[..., 0] == 200) & (images[..., 1] == 30)
+    n = red.sum((1, 2))
+    ys, xs = np.arange(images.shape[1]), np.arange(images.shape[2])
+    px = np.stack([(red * xs[None, None]).sum((1, 2)), (red * ys[None, :, None]).sum((1, 2))], 1)
+    return (px / n[:, None] / (images.shape[1] - 1) * 2 - 1).astype(np.float32)
+
+
 def dot_dataset(n_episodes: int = 40, horizon: int = 10, seed: int = 0,
                 n_contexts: int = 0) -> SimpleNamespace:
     rng = np.random.default_rng(seed)

@@ -1,0 +1,632 @@
+"""`elast report`: the evaluation grid (environment x method x seed) on Ray, and RESULTS.md.
+
+The grid (``build_grid``) is the paper's protocol on the block environments: every method
+and ablation on its tasks, 3 training seeds, 100 test cases per cell. A cell is split into
+chunks of cases; every chunk is one Ray task whose result comes back to the driver and is
+stored as ``<results>/<task>/<method>/s<seed>/cases_<first>-<last>.json``. A stored chunk
+whose model checksum still matches is never rerun, so an interrupted grid resumes where it
+stopped. Missing datasets and model bundles are made first, by the same code as
+``elast collect`` / ``elast train`` / ``elast train-baseline`` (resumable too), as Ray tasks
+that the chunks depend on.
+
+Ray: a local instance by default (``--cpus`` workers); ``--address`` joins a cluster
+instead, and nothing else changes. On a cluster every node needs this repository at the
+same path with ``data/`` and ``models/`` on a shared filesystem (bundles are written where
+they are trained); results travel back to the driver through Ray.
+
+After the grid (or with ``--write-only`` from whatever is stored) the driver writes
+docs/RESULTS.md: success mean +- std over seeds, steps to success and planning time per
+query for every method and ablation on every task, marking cells not run; ``--figures``
+adds the pictures of appendix D.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from elast_cli.common import MODELS_DIR, write_json
+
+__all__ = ["Cell", "Chunk", "build_grid", "GridStore", "run_grid", "write_results_md",
+           "add_parser", "TASKS", "MAIN_METHODS"]
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[1]
+DATA_DIR = Path(os.environ.get("ELAST_DATA", REPO / "data"))
+
+#: task -> (environment, difficulty)
+TASKS: dict[str, tuple[str, str | None]] = {
+    "BlockS-medium": ("BlockS", "medium"), "BlockS-hard": ("BlockS", "hard"),
+    "BlockAsym": ("BlockAsym", None), "BlockParam": ("BlockParam", None),
+    "BlockParam8": ("BlockParam8", None),
+}
+MAIN_METHODS = ("elast", "cem", "collocation", "gcbc", "visual_gcbc", "rrt", "est", "kpiece")
+METHOD_TITLES = {"elast": "ELAST", "cem": "CPC-CEM", "collocation": "CPC-Collocation",
+                 "gcbc": "CPC-GCBC", "visual_gcbc": "Visual GCBC", "rrt": "OMPL RRT",
+                 "est": "OMPL EST", "kpiece": "OMPL KPIECE1"}
+#: ablation -> (tasks, title); D.1 on BlockS medium and hard, D.2-D.5 on the block tasks
+#: the appendix shows them on (BlockS-hard, BlockAsym)
+ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
+    "vae": (("BlockS-medium", "BlockS-hard"), "beta-VAE encoder (D.1)"),
+    "vae_dyn": (("BlockS-medium", "BlockS-hard"), "beta-VAE + dynamics (D.1)"),
+    "no_rejection": (("BlockS-hard", "BlockAsym"), "no transition rejection (D.2)"),
+    "single_model": (("BlockS-hard", "BlockAsym"), "single dynamics model (D.3)"),
+    "no_rewire": (("BlockS-hard", "BlockAsym"), "no rewiring (D.4)"),
+    "no_sparse": (("BlockS-hard", "BlockAsym"), "p_sparse = 0 (D.5)"),
+}
+MODEL_ABLATIONS = ("vae", "vae_dyn")
+#: D.6: success against planning time on BlockS-hard (the defaults are the main cells)
+SWEEP_TASK = "BlockS-hard"
+ELAST_SWEEP = (1000, 2500, 5000)
+CEM_SWEEP = ((3, 25, 100), (5, 50, 300), (10, 50, 3000))
+SEEDS = (0, 1, 2)
+#: seconds per query for OMPL's stock planners (ELAST's median on BlockS is about 0.2-0.5 s)
+STOCK_TIME_LIMIT = 1.0
+STOCK = ("rrt", "est", "kpiece")
+
+
+def model_dir(env: str, kind: str = "cpc", seed: int = 0) -> Path:
+    """models/<Env>[_<kind>][_s<seed>]: seed 0 of the CPC model is the shipped default."""
+    name = env + ("" if kind == "cpc" else f"_{kind}") + ("" if seed == 0 else f"_s{seed}")
+    return MODELS_DIR / name
+
+
+def _rel(p: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(REPO))
+    except ValueError:
+        return str(p)
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    """One (task, method, variant, seed): ``variant`` is "" (defaults), an ablation name,
+    "n_iter=N" (ELAST sweep) or "I=..,H=..,K=.." (CEM sweep)."""
+
+    task: str
+    method: str
+    variant: str = ""
+    seed: int = 0
+
+    @property
+    def env(self) -> str:
+        return TASKS[self.task][0]
+
+    @property
+    def difficulty(self) -> str | None:
+        return TASKS[self.task][1]
+
+    @property
+    def name(self) -> str:
+        return self.method + (f"[{self.variant}]" if self.variant else "")
+
+    @property
+    def key(self) -> str:
+        v = self.variant.replace("=", "").replace(",", "_")
+        return f"{self.task}/{self.method}{'-' + v if v else ''}/s{self.seed}"
+
+    @property
+    def model_kind(self) -> str:
+        return self.variant if self.variant in MODEL_ABLATIONS else "cpc"
+
+    @property
+    def model(self) -> Path:
+        return model_dir(self.env, self.model_kind, self.seed)
+
+    @property
+    def baseline(self) -> str | None:
+        return self.method if self.method in ("gcbc", "visual_gcbc") else None
+
+    def evaluate_args(self) -> list[str]:
+        """The `elast evaluate` arguments of this cell (without --cases)."""
+        a = [self.env]
+        if self.difficulty:
+            a += ["--difficulty", self.difficulty]
+        a += ["--planner", self.method, "--model", _rel(self.model)]
+        if self.method in STOCK:
+            a += ["--time-limit", str(STOCK_TIME_LIMIT)]
+        v = self.variant
+        if v.startswith("n_iter="):
+            a += ["--n-iter", v.split("=")[1]]
+        elif v.startswith("I="):
+            i, h, k = (int(x.split("=")[1]) for x in v.split(","))
+            a += ["--cem-iterations", str(i), "--cem-horizon", str(h),
+                  "--cem-candidates", str(k)]
+        elif v and v not in MODEL_ABLATIONS:
+            a += ["--ablation", v]
+        return a
+
+
+@dataclass(frozen=True)
+class Chunk:
+    cell: Cell
+    first: int
+    count: int
+
+    @property
+    def path_name(self) -> str:
+        return f"cases_{self.first:03d}-{self.first + self.count - 1:03d}.json"
+
+    @property
+    def command(self) -> str:
+        args = self.cell.evaluate_args() + ["--cases", str(self.count)]
+        if self.first:
+            args += ["--first-case", str(self.first)]
+        return "elast evaluate " + " ".join(args)
+
+
+def build_grid(tasks=None, methods=None, seeds=SEEDS, sweeps: bool = True) -> list[Cell]:
+    """Every cell, in the order they should run: seed by seed, main methods first."""
+    tasks = list(tasks or TASKS)
+    want = set(methods) if methods else None
+
+    def keep(c: Cell) -> bool:
+        tag = c.variant if c.variant in ABLATION_GRID else c.method
+        return c.task in tasks and (want is None or tag in want or c.name in want)
+
+    out: list[Cell] = []
+    for s in seeds:
+        for t in TASKS:
+            out += [Cell(t, m, "", s) for m in MAIN_METHODS]
+        for ab, (ts, _) in ABLATION_GRID.items():
+            out += [Cell(t, "elast", ab, s) for t in ts]
+        if sweeps:
+            out += [Cell(SWEEP_TASK, "elast", f"n_iter={n}", s) for n in ELAST_SWEEP]
+            out += [Cell(SWEEP_TASK, "cem", f"I={i},H={h},K={k}", s) for i, h, k in CEM_SWEEP]
+    return [c for c in out if keep(c)]
+
+
+# --- the store ---------------------------------------------------------------------
+def bundle_sha(path: Path) -> str | None:
+    try:
+        return json.loads((Path(path) / "config.json").read_text())["weights_sha256"]
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+class GridStore:
+    """Finished chunks under ``root``; a chunk is valid while its model's checksum holds."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def path(self, chunk: Chunk) -> Path:
+        return self.root / chunk.cell.key / chunk.path_name
+
+    def load(self, chunk: Chunk) -> dict | None:
+        p = self.path(chunk)
+        if not p.exists():
+            return None
+        try:
+            d = json.loads(p.read_text())
+        except ValueError:
+            return None
+        sha = bundle_sha(chunk.cell.model)
+        if sha is not None and d.get("model_sha256") not in (None, sha):
+            return None  # the model was retrained: stale
+        return d
+
+    def save(self, chunk: Chunk, result: dict) -> None:
+        write_json(self.path(chunk), result)
+
+    def cell_rows(self, cell: Cell, cases: int, chunk: int) -> tuple[list[dict], list[dict]]:
+        """(case rows, chunk dicts) of the stored chunks of ``cell``."""
+        rows, parts = [], []
+        for ch in chunks_of(cell, cases, chunk):
+            d = self.load(ch)
+            if d is not None:
+                rows += d["cases"]
+                parts.append(d)
+        return rows, parts
+
+
+def chunks_of(cell: Cell, cases: int, chunk: int) -> list[Chunk]:
+    return [Chunk(cell, f, min(chunk, cases - f)) for f in range(0, cases, chunk)]
+
+
+# --- Ray tasks ---------------------------------------------------------------------
+def _cli(argv: list[str]) -> str:
+    from elast_cli.main import main
+    main(argv)
+    return " ".join(argv)
+
+
+def _task_dataset(env: str) -> str:
+    return _cli(["collect", env, "--out", str(DATA_DIR / env), "--quiet"])
+
+
+def _task_train(env: str, kind: str, seed: int, threads: int, _dep=None) -> str:
+    out = model_dir(env, kind, seed)
+    if bundle_sha(out):
+        return str(out)
+    args = ["train", env, "--data", str(DATA_DIR / env), "--out", str(out), "--seed",
+            str(seed), "--threads", str(threads), "--quiet"]
+    if kind != "cpc":
+        args += ["--encoder", kind]
+    return _cli(args)
+
+
+def _task_baseline(env: str, seed: int, kind: str, threads: int, _dep=None) -> str:
+    out = model_dir(env, "cpc", seed)
+    return _cli(["train-baseline", env, "--data", str(DATA_DIR / env), "--model", str(out),
+                 "--kind", kind, "--seed", str(seed), "--threads", str(threads), "--quiet"])
+
+
+def _task_chunk(chunk: Chunk, *_deps) -> dict:
+    from elast_cli.main import build_parser
+    from elast_cli.planning import evaluate_from_args
+    args = build_parser().parse_args(chunk.command.split()[1:] + ["--quiet"])
+    res = evaluate_from_args(args)
+    res["command"] = chunk.command
+    res["model_sha256"] = bundle_sha(chunk.cell.model)
+    res["cell"] = dataclasses.asdict(chunk.cell)
+    res["host"] = os.uname().nodename
+    return res
+
+
+def _baseline_done(cell: Cell) -> bool:
+    p = cell.model / "baselines" / cell.baseline / "config.json"
+    return p.exists()
+
+
+def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: int = 25,
+             address: str | None = None, cpus: int | None = None, train_threads: int = 1,
+             progress=print, dry_run: bool = False) -> dict:
+    """Run every missing chunk of ``cells`` (making missing datasets and models first)."""
+    todo = [ch for c in cells for ch in chunks_of(c, cases, chunk) if store.load(ch) is None]
+    bundles = sorted({(c.env, c.model_kind, c.seed) for c in cells
+                      if any(ch.cell == c for ch in todo)})
+    need_train = [b for b in bundles if not bundle_sha(model_dir(*b))]
+    need_base = sorted({(c.env, c.seed, c.baseline) for c in cells if c.baseline
+                        and any(ch.cell == c for ch in todo) and not _baseline_done(c)})
+    need_data = sorted({b[0] for b in need_train} | {b[0] for b in need_base})
+    summary = {"chunks_todo": len(todo), "chunks_stored": sum(
+        len(chunks_of(c, cases, chunk)) for c in cells) - len(todo),
+        "train": [str(model_dir(*b)) for b in need_train],
+        "baselines": [f"{model_dir(e, 'cpc', s)}:{k}" for e, s, k in need_base],
+        "datasets": need_data}
+    progress(f"grid: {len(cells)} cells, {summary['chunks_stored']} chunks stored, "
+             f"{len(todo)} to run; train {len(need_train)} models, {len(need_base)} "
+             f"baselines; collect {len(need_data)} datasets")
+    if dry_run or not todo:
+        return summary
+    import ray
+    if not ray.is_initialized():
+        kw = dict(include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False,
+                  configure_logging=True)
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=cpus or os.cpu_count(), **kw)
+    env_vars = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    opts = dict(num_cpus=1, runtime_env={"env_vars": env_vars}, max_retries=0)
+    r_data = ray.remote(_task_dataset).options(**opts)
+    r_train = ray.remote(_task_train).options(**(opts | {"num_cpus": train_threads}))
+    r_base = ray.remote(_task_baseline).options(**(opts | {"num_cpus": train_threads}))
+    r_chunk = ray.remote(_task_chunk).options(**opts)
+    data_ref = {e: r_data.remote(e) for e in need_data}
+    train_ref = {b: r_train.remote(*b, train_threads, data_ref.get(b[0])) for b in need_train}
+    base_ref = {(e, s, k): r_base.remote(e, s, k, train_threads,
+                                         train_ref.get((e, "cpc", s)) or data_ref.get(e))
+                for e, s, k in need_base}
+    pending = {}
+    for ch in todo:
+        c = ch.cell
+        deps = [r for r in (train_ref.get((c.env, c.model_kind, c.seed)),
+                            base_ref.get((c.env, c.seed, c.baseline))) if r is not None]
+        pending[r_chunk.remote(ch, *deps)] = ch
+    done, failed = 0, []
+    t0 = time.perf_counter()
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            ch = pending.pop(ready[0])
+            try:
+                res = ray.get(ready[0])
+            except Exception as e:  # a failed chunk is reported, the grid goes on
+                failed.append((ch.cell.key, str(e).splitlines()[-1][:300]))
+                progress(f"FAILED {ch.cell.key} {ch.path_name}: {failed[-1][1]}")
+                continue
+            store.save(ch, res)
+            done += 1
+            progress(f"[{done}/{len(todo)} {time.perf_counter() - t0:.0f} s] {ch.cell.key} "
+                     f"{ch.path_name}: success {res['success_rate']:.2f}")
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+    summary |= {"chunks_done": done, "failed": failed}
+    return summary
+
+
+# --- RESULTS.md --------------------------------------------------------------------
+def _cell_stats(rows: list[dict]) -> dict:
+    succ = [r["success"] for r in rows]
+    steps = [r["steps"] for r in rows if r["success"]]
+    times = [t for r in rows for t in r["planning_times"]]
+    return {"n": len(rows), "success": float(np.mean(succ)) if succ else math.nan,
+            "steps": float(np.mean(steps)) if steps else math.nan,
+            "time_median": float(np.median(times)) if times else math.nan,
+            "time_mean": float(np.mean(times)) if times else math.nan}
+
+
+def aggregate(store: GridStore, cells: list[Cell], cases: int, chunk: int) -> dict:
+    """(task, name) -> {"seeds": {seed: stats}, "complete": [...], "commands": [...]}."""
+    out: dict[tuple[str, str], dict] = {}
+    for c in cells:
+        rows, parts = store.cell_rows(c, cases, chunk)
+        e = out.setdefault((c.task, c.name), {
+            "seeds": {}, "partial": {},
+            "cmd": Chunk(dataclasses.replace(c, seed=0), 0, cases).command})
+        if len(rows) == cases:
+            e["seeds"][c.seed] = _cell_stats(rows)
+        elif rows:
+            e["partial"][c.seed] = len(rows)
+    return out
+
+
+def _fmt_success(e: dict | None, n_seeds: int) -> str:
+    if e is None or not e["seeds"]:
+        if e and e["partial"]:
+            done = ", ".join(f"s{s}: {n} cases" for s, n in e["partial"].items())
+            return f"running ({done})"
+        return "not run"
+    v = np.array([s["success"] for s in e["seeds"].values()]) * 100
+    txt = f"{v.mean():.0f} +- {v.std():.0f}" if len(v) > 1 else f"{v[0]:.0f}"
+    if len(v) < n_seeds:
+        txt += f" ({len(v)}/{n_seeds} seeds: {','.join(f's{s}' for s in sorted(e['seeds']))})"
+    return txt
+
+
+def _fmt_num(e: dict | None, key: str, fmt: str) -> str:
+    if e is None or not e["seeds"]:
+        return "-"
+    v = [s[key] for s in e["seeds"].values() if not math.isnan(s[key])]
+    return format(float(np.mean(v)), fmt) if v else "-"
+
+
+def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: int = 100,
+                     chunk: int = 25, n_seeds: int = len(SEEDS), command: str = "elast report",
+                     figures: dict[str, str] | None = None) -> Path:
+    agg = aggregate(store, cells, cases, chunk)
+    tasks = [t for t in TASKS if any(c.task == t for c in cells)]
+    n_full = sum(len(e["seeds"]) for e in agg.values())
+    lines = [
+        "# Results: ELAST against its baselines and ablations on the block environments",
+        "",
+        f"Generated by `{command}` (elast_cli/report.py) from the stored grid in "
+        f"`{_rel(store.root)}`; rerun it to resume or refresh. Protocol (issue 5, appendix "
+        f"B/C/D): {cases} test cases per cell (the same cases for every method: case i is "
+        "`sample_task(default_rng(i))`), success by the simulator's true state within the "
+        "Table 6 step limit, models trained with the **quick** profile (docs/MODELS.md), "
+        f"{n_seeds} training seeds per environment (a seed is a separately trained bundle: "
+        "`models/<Env>` is seed 0, `models/<Env>_s1`, `models/<Env>_s2`). Success is the mean "
+        "+- standard deviation over seeds of the per-seed success rate, in percent. A cell "
+        "with fewer seeds says which; a cell not run is marked so and never estimated.",
+        "",
+        f"Filled: {n_full} (cell, seed) results of {len(cells)}.",
+        "",
+        "Each row's number comes from the `elast evaluate` command listed under the tables "
+        "(shown for training seed 0; seeds 1 and 2 use the `_s1`, `_s2` bundles; `elast "
+        f"report` runs it in chunks of {chunk} cases with `--first-case`). OMPL's stock "
+        "planners get "
+        f"{STOCK_TIME_LIMIT:g} s of planning per query; ELAST its Table 3 iteration budget.",
+        "",
+    ]
+
+    def table(title: str, names: list[tuple[str, str]], fmt) -> None:
+        lines.extend([f"## {title}", "", "| method | " + " | ".join(tasks) + " |",
+                      "|---|" + "---|" * len(tasks)])
+        for name, label in names:
+            cells_txt = [fmt(agg.get((t, name))) if (t, name) in agg else "n/a" for t in tasks]
+            lines.append(f"| {label} | " + " | ".join(cells_txt) + " |")
+        lines.append("")
+
+    mains = [(m, METHOD_TITLES[m]) for m in MAIN_METHODS if any(n == m for _, n in agg)]
+    table("Success rate (%)", mains, lambda e: _fmt_success(e, n_seeds))
+    table("Steps to success (mean over successful episodes and seeds)", mains,
+          lambda e: _fmt_num(e, "steps", ".1f"))
+    table("Planning time per query (s, median over queries; mean over seeds)", mains,
+          lambda e: _fmt_num(e, "time_median", ".3f"))
+    abl = [("elast", "ELAST")] + [(f"elast[{a}]", t) for a, (_, t) in ABLATION_GRID.items()
+                                  if any(n == f"elast[{a}]" for _, n in agg)]
+    table("Ablations of ELAST: success rate (%)", abl, lambda e: _fmt_success(e, n_seeds))
+    table("Ablations of ELAST: steps to success", abl, lambda e: _fmt_num(e, "steps", ".1f"))
+    sweep = ([("elast", f"ELAST n_iter={10000}")]
+             + [(f"elast[n_iter={n}]", f"ELAST n_iter={n}") for n in ELAST_SWEEP]
+             + [("cem", "CEM I=10,H=50,K=1000")]
+             + [(f"cem[I={i},H={h},K={k}]", f"CEM I={i},H={h},K={k}") for i, h, k in CEM_SWEEP])
+    sweep = [s for s in sweep if (SWEEP_TASK, s[0]) in agg]
+    if sweep:
+        lines += [f"## Success against planning time on {SWEEP_TASK} (appendix D.6)", "",
+                  "| setting | success (%) | planning time per query (s, mean) |", "|---|---|---|"]
+        for name, label in sweep:
+            e = agg[(SWEEP_TASK, name)]
+            lines.append(f"| {label} | {_fmt_success(e, n_seeds)} | "
+                         f"{_fmt_num(e, 'time_mean', '.3f')} |")
+        lines.append("")
+    if figures:
+        lines += ["## Figures", ""]
+        for cap, fig in figures.items():
+            lines += [f"**{cap}**", "", f"![{cap}]({fig})", ""]
+    lines += ["## Commands behind every row", "",
+              "| task | method | command (per training seed) |", "|---|---|---|"]
+    for (t, name), e in sorted(agg.items()):
+        lines.append(f"| {t} | {name} | `{e['cmd']}` |")
+    lines.append("")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    return path
+
+
+# --- figures -----------------------------------------------------------------------
+def _held_out(env: str, episodes: int = 200):
+    """A small fresh dataset (seed 10000, as `elast diagnose`), cached under runs/."""
+    import envs
+    out = REPO / "runs" / "heldout" / env
+    envs.collect(env, out, episodes=episodes, seed=10_000, progress=False)
+    return envs.load_dataset(out, env)
+
+
+def _pick_cases(store: GridStore, cell: Cell, cases: int, chunk: int, success: bool,
+                n: int) -> list[int]:
+    rows, _ = store.cell_rows(cell, cases, chunk)
+    return [r["case"] for r in rows if bool(r["success"]) == success][:n]
+
+
+def make_report_figures(store: GridStore, img_dir: Path, *, cases: int = 100,
+                        chunk: int = 25, progress=print) -> dict[str, str]:
+    """The appendix D figures from the stored grid and the seed-0 models; returns
+    {caption: path relative to docs/}. A figure whose inputs are missing is skipped."""
+    import envs
+    from elast_cli import report_figures as rf
+    from elast_cli.main import build_parser
+    from elast_cli.planning import replay_cases, single_thread
+    from training import load_bundle
+    single_thread()
+    img_dir = Path(img_dir)
+    img_dir.mkdir(parents=True, exist_ok=True)
+    figs: dict[str, str] = {}
+
+    def rel(p: Path) -> str:
+        return os.path.relpath(p, img_dir.parent)
+
+    # D.6: success against planning time
+    cells = build_grid(tasks=[SWEEP_TASK], methods=["elast", "cem"])
+    agg = aggregate(store, cells, cases, chunk)
+    series: dict[str, list[dict]] = {"ELAST": [], "CEM": []}
+    for (t, name), e in agg.items():
+        if t != SWEEP_TASK or not e["seeds"]:
+            continue
+        succ = np.array([v["success"] for v in e["seeds"].values()])
+        tm = float(np.mean([v["time_mean"] for v in e["seeds"].values()]))
+        if name == "elast" or name.startswith("elast[n_iter"):
+            label = "n_iter=" + (name.split("=")[1].rstrip("]") if "[" in name else "10000")
+            series["ELAST"].append({"label": label, "time_s": tm,
+                                    "success_mean": succ.mean(), "success_std": succ.std()})
+        elif name == "cem" or name.startswith("cem[I="):
+            label = name[4:-1] if "[" in name else "I=10,H=50,K=1000"
+            series["CEM"].append({"label": label, "time_s": tm,
+                                  "success_mean": succ.mean(), "success_std": succ.std()})
+    if any(series.values()):
+        for v in series.values():
+            v.sort(key=lambda d: d["time_s"])
+        p = rf.success_vs_time_figure(img_dir / "success_vs_time.png",
+                                      {k: v for k, v in series.items() if v},
+                                      title=f"{SWEEP_TASK}: success against planning time")
+        figs["Success against planning time per query, BlockS-hard (D.6)"] = rel(p)
+        progress(f"figure {p}")
+
+    env = envs.make("BlockS")
+    try:
+        ds = _held_out("BlockS")
+        models = {label: load_bundle(model_dir("BlockS", kind, 0)) for kind, label in
+                  (("cpc", "CPC"), ("vae", "beta-VAE"), ("vae_dyn", "beta-VAE + dynamics"))
+                  if bundle_sha(model_dir("BlockS", kind, 0))}
+        if models:
+            p = rf.latent_spaces_figure(img_dir / "latent_spaces.png", models, ds, env)
+            figs["Latent spaces of the BlockS models, Isomap (D.1)"] = rel(p)
+            progress(f"figure {p}")
+        # D.9/D.10: successful and failed ELAST episodes, rerun from their stored cases
+        cpc = models.get("CPC")
+        ref = rf.encode_reference(cpc, ds) if cpc is not None else None
+        for task_name in ("BlockS-hard", "BlockS-medium"):
+            cell = Cell(task_name, "elast", "", 0)
+            for ok, tag in ((True, "successful"), (False, "failed")):
+                picked = _pick_cases(store, cell, cases, chunk, ok, 3)
+                if not picked or cpc is None:
+                    continue
+                args = build_parser().parse_args(Chunk(cell, 0, 1).command.split()[1:])
+                eps = replay_cases(args, picked)
+                p = rf.paths_figure(img_dir / f"paths_{task_name}_{tag}.png", env, cpc, eps,
+                                    title=f"ELAST on {task_name}: {tag} episodes "
+                                          f"(cases {picked})", reference=ref)
+                figs[f"{tag.capitalize()} ELAST episodes on {task_name} (D.9/D.10)"] = rel(p)
+                progress(f"figure {p}")
+    finally:
+        env.close()
+    # D.5: trees for several p_sparse, on BlockAsym as in Fig. 18 (BlockS-hard otherwise)
+    for name, diff in (("BlockAsym", None), ("BlockS", "hard")):
+        if not bundle_sha(model_dir(name)):
+            continue
+        env = envs.make(name)
+        try:
+            task = env.unwrapped.sample_task(np.random.default_rng(0), diff)
+            m = load_bundle(model_dir(name))
+            ref = rf.encode_reference(m, _held_out(name))
+            from elast_ompl import ElastCfg
+            p = rf.tree_figure(img_dir / f"trees_{name}.png", m, env, task,
+                               n_iter=ElastCfg.for_env(name).n_iter, reference=ref)
+            figs[f"ELAST trees on {name} for p_sparse 0, 0.39, 0.78 (D.5)"] = rel(p)
+            progress(f"figure {p}")
+        finally:
+            env.close()
+        break
+    return figs
+
+
+# --- the command -------------------------------------------------------------------
+def cmd_report(args) -> None:
+    cells = build_grid(tasks=args.tasks.split(",") if args.tasks else None,
+                       methods=args.methods.split(",") if args.methods else None,
+                       seeds=[int(s) for s in args.seeds.split(",")],
+                       sweeps=not args.no_sweeps)
+    if not cells:
+        raise SystemExit("error: --tasks/--methods/--seeds select no cell; tasks are "
+                         f"{list(TASKS)}, methods {list(MAIN_METHODS) + list(ABLATION_GRID)}")
+    store = GridStore(Path(args.results))
+    command = "elast " + " ".join(sys.argv[1:]) if sys.argv[1:] else "elast report"
+    if not args.write_only:
+        summary = run_grid(cells, store, cases=args.cases, chunk=args.chunk,
+                           address=args.address, cpus=args.cpus,
+                           train_threads=args.train_threads, dry_run=args.dry_run)
+        if args.dry_run:
+            print(json.dumps(summary, indent=1))
+            return
+    figs = None
+    if args.figures:
+        figs = make_report_figures(store, Path(args.out).parent / "img", cases=args.cases,
+                                   chunk=args.chunk)
+    all_cells = build_grid(tasks=args.tasks.split(",") if args.tasks else None,
+                           methods=args.methods.split(",") if args.methods else None,
+                           seeds=SEEDS, sweeps=not args.no_sweeps)
+    out = write_results_md(Path(args.out), store, all_cells, cases=args.cases,
+                           chunk=args.chunk, command=command, figures=figs)
+    print(f"wrote {out}")
+
+
+def add_parser(sub) -> None:
+    r = sub.add_parser("report", help="the evaluation grid on Ray -> docs/RESULTS.md",
+                       description=__doc__,
+                       formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    r.add_argument("--address", default=None,
+                   help="Ray cluster address (default: start a local Ray instance)")
+    r.add_argument("--cpus", type=int, default=None, help="local Ray workers (default: all)")
+    r.add_argument("--results", default=str(REPO / "results" / "grid"),
+                   help="where finished chunks are stored")
+    r.add_argument("--out", default=str(REPO / "docs" / "RESULTS.md"))
+    r.add_argument("--tasks", default=None, help=f"comma list of {list(TASKS)}")
+    r.add_argument("--methods", default=None,
+                   help="comma list of methods and ablations (default: all)")
+    r.add_argument("--seeds", default="0,1,2", help="training seeds to run")
+    r.add_argument("--cases", type=int, default=100)
+    r.add_argument("--chunk", type=int, default=25, help="cases per Ray task")
+    r.add_argument("--train-threads", type=int, default=1,
+                   help="CPUs (torch threads) per training task")
+    r.add_argument("--no-sweeps", action="store_true", help="skip the D.6 sweeps")
+    r.add_argument("--figures", action="store_true", help="also draw the appendix D figures")
+    r.add_argument("--write-only", action="store_true",
+                   help="only rewrite RESULTS.md from what is stored")
+    r.add_argument("--dry-run", action="store_true", help="say what would run, run nothing")
+    r.set_defaults(func=cmd_report)

@@ -1,0 +1,29 @@
+"""The paper's baselines on the ELAST latent space (appendix C), as MPC controllers.
+
+CPC-CEM and CPC-Collocation plan with the same model as ELAST (numpy only, any
+LatentModel); CPC-GCBC and visual GCBC wrap a goal-conditioned policy trained by
+``training.train_gcbc`` / ``training.train_visual_gcbc``::
+
+    from elast_ompl.baselines import CEMController, run_baseline_episode
+    episode = run_baseline_episode(env, model, goal_image, CEMController(), MPCCfg(n_max=100))
+
+OMPL's stock control planners (rrt, est, kpiece1) are in ``elast_ompl.plan_with``.
+"""
+
+from elast_ompl.baselines.cem import CEMCfg, cem_plan
+from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan
+from elast_ompl.baselines.controllers import (
+    CEMController,
+    CollocationController,
+    GoalPolicy,
+    GoalPolicyController,
+    run_baseline_episode,
+)
+from elast_ompl.baselines.rollout import predict_mean_vjp, rollout_mean
+
+__all__ = ["CEMCfg", "cem_plan", "CollocationCfg", "collocation_plan", "CEMController",
+           "CollocationController", "GoalPolicy", "GoalPolicyController",
+           "run_baseline_episode", "rollout_mean", "predict_mean_vjp", "BASELINE_NAMES"]
+
+#: baseline names usable as ``--planner`` beside ELAST and the stock planners
+BASELINE_NAMES = ("cem", "collocation", "gcbc", "visual_gcbc")

@@ -1,0 +1,46 @@
+"""`elast report` end to end on a local Ray instance: a tiny grid on the shipped BlockS
+model, then a rerun that resumes (runs nothing) and rewrites RESULTS.md."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.pybullet, pytest.mark.ompl]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _report(tmp_path, *extra):
+    args = [sys.executable, "-m", "elast_cli.main", "report", "--tasks", "BlockS-medium",
+            "--methods", "elast,cem", "--seeds", "0", "--no-sweeps", "--cases", "2",
+            "--chunk", "1", "--cpus", "2", "--results", str(tmp_path / "grid"),
+            "--out", str(tmp_path / "RESULTS.md"), *extra]
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "leaked" not in r.stderr
+    return r.stdout
+
+
+def test_report_runs_resumes_and_writes_results(tmp_path):
+    out = _report(tmp_path)
+    assert "4 to run" in out and out.count("success") >= 4
+    stored = sorted((tmp_path / "grid").rglob("cases_*.json"))
+    assert len(stored) == 4
+    chunk = json.loads(stored[0].read_text())
+    assert chunk["command"].startswith("elast evaluate BlockS --difficulty medium")
+    assert chunk["model_sha256"] and len(chunk["cases"]) == 1
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "| ELAST |" in md and "(1/3 seeds: s0)" in md
+    assert "| not run" not in md.split("## Steps")[0]  # both methods filled
+
+    stored[0].unlink()  # an interrupted grid: one chunk missing
+    out = _report(tmp_path)
+    assert "3 chunks stored, 1 to run" in out
+    assert len(list((tmp_path / "grid").rglob("cases_*.json"))) == 4

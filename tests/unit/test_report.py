@@ -1,0 +1,105 @@
+"""The evaluation grid's bookkeeping (no Ray, no simulator): cells, commands, the store,
+RESULTS.md."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from elast_cli import report
+from elast_cli.main import build_parser
+from elast_cli.report import Cell, Chunk, GridStore, build_grid, chunks_of, write_results_md
+
+
+def test_grid_covers_the_protocol():
+    cells = build_grid()
+    keys = {c.key for c in cells}
+    assert len(keys) == len(cells)  # no duplicates
+    for t in report.TASKS:
+        for m in report.MAIN_METHODS:
+            for s in report.SEEDS:
+                assert Cell(t, m, "", s).key in keys
+    # D.1 on BlockS only, D.2-D.5 on BlockS-hard and BlockAsym
+    assert Cell("BlockS-medium", "elast", "vae", 0).key in keys
+    assert Cell("BlockAsym", "elast", "vae", 0).key not in keys
+    assert Cell("BlockAsym", "elast", "no_rewire", 2).key in keys
+    # seed 0 of everything runs before seed 1
+    assert max(i for i, c in enumerate(cells) if c.seed == 0) < min(
+        i for i, c in enumerate(cells) if c.seed == 1)
+
+
+def test_grid_filters():
+    cells = build_grid(tasks=["BlockS-hard"], methods=["elast", "no_sparse"], seeds=[1],
+                       sweeps=False)
+    assert {c.name for c in cells} == {"elast", "elast[no_sparse]"}
+    assert all(c.seed == 1 and c.task == "BlockS-hard" for c in cells)
+
+
+@pytest.mark.parametrize("cell", [
+    Cell("BlockS-hard", "elast", "", 0), Cell("BlockS-hard", "rrt", "", 1),
+    Cell("BlockS-hard", "elast", "no_rejection", 2), Cell("BlockS-medium", "elast", "vae", 1),
+    Cell("BlockS-hard", "elast", "n_iter=2500", 0),
+    Cell("BlockS-hard", "cem", "I=3,H=25,K=100", 0), Cell("BlockParam", "gcbc", "", 2)])
+def test_chunk_commands_parse_as_elast_evaluate(cell):
+    ch = Chunk(cell, 25, 25)
+    args = build_parser().parse_args(ch.command.split()[1:])
+    assert args.cmd == "evaluate" and args.first_case == 25 and args.cases == 25
+    assert args.planner == cell.method
+    assert args.model.endswith(cell.model.name)
+    if cell.variant == "no_rejection":
+        assert args.ablation == "no_rejection"
+    if cell.variant.startswith("n_iter"):
+        assert args.n_iter == 2500
+    if cell.variant.startswith("I="):
+        assert (args.cem_iterations, args.cem_horizon, args.cem_candidates) == (3, 25, 100)
+    if cell.method == "rrt":
+        assert args.time_limit == report.STOCK_TIME_LIMIT
+
+
+def test_model_paths():
+    assert Cell("BlockS-hard", "elast", "", 0).model.name == "BlockS"
+    assert Cell("BlockS-hard", "elast", "", 2).model.name == "BlockS_s2"
+    assert Cell("BlockS-hard", "elast", "vae_dyn", 1).model.name == "BlockS_vae_dyn_s1"
+
+
+def _fake_result(n, first, success):
+    return {"success_rate": sum(success) / n, "cases": [
+        {"case": first + i, "seed": first + i, "success": s, "steps": 10 + i,
+         "end_reason": "success" if s else "n_max", "planning_times": [0.1, 0.2],
+         "n_approximate": 0, "final_distance": 0.0} for i, s in enumerate(success)]}
+
+
+def test_store_results_md_and_staleness(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    bundle = tmp_path / "models" / "BlockS"
+    bundle.mkdir(parents=True)
+    (bundle / "config.json").write_text(json.dumps({"weights_sha256": "aaa"}))
+    store = GridStore(tmp_path / "grid")
+    cell = Cell("BlockS-hard", "elast", "", 0)
+    chs = chunks_of(cell, 4, 2)
+    assert [c.first for c in chs] == [0, 2]
+    store.save(chs[0], _fake_result(2, 0, [True, True]) | {"model_sha256": "aaa"})
+    cells = [cell, Cell("BlockS-hard", "cem", "", 0)]
+    md = write_results_md(tmp_path / "R.md", store, cells, cases=4, chunk=2).read_text()
+    assert "running (s0: 2 cases)" in md and "not run" in md
+    store.save(chs[1], _fake_result(2, 2, [True, False]) | {"model_sha256": "aaa"})
+    md = write_results_md(tmp_path / "R.md", store, cells, cases=4, chunk=2).read_text()
+    assert "| ELAST | 75 (1/3 seeds: s0) |" in md
+    assert "elast evaluate BlockS --difficulty hard --planner elast" in md
+    # the model is retrained: its stored chunks no longer count
+    (bundle / "config.json").write_text(json.dumps({"weights_sha256": "bbb"}))
+    assert store.load(chs[0]) is None
+    md = write_results_md(tmp_path / "R.md", store, cells, cases=4, chunk=2).read_text()
+    assert "75" not in md.split("## Steps")[0]
+
+
+def test_report_dry_run_lists_the_work(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    from elast_cli.main import main
+    main(["report", "--dry-run", "--tasks", "BlockParam", "--methods", "gcbc", "--seeds", "0",
+          "--results", str(tmp_path / "grid")])
+    out = json.loads(capsys.readouterr().out.split("\n", 1)[1])
+    assert out["chunks_todo"] == 4 and out["datasets"] == ["BlockParam"]
+    assert out["train"] == [str(tmp_path / "models" / "BlockParam")]
+    assert out["baselines"] == [f"{tmp_path / 'models' / 'BlockParam'}:gcbc"]
