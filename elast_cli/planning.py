@@ -60,7 +60,7 @@ def ablation_overrides(name: str | None) -> dict:
         return ABLATIONS[name]
     except KeyError:
         raise SystemExit(f"error: unknown ablation {name!r}; choose from {sorted(ABLATIONS)} "
-                         "(the beta-VAE ablations are models: --model runs/BlockS_vae)") from None
+                         "(the beta-VAE ablations are models: --model models/BlockS_vae)") from None
 
 
 def cem_overrides(args) -> dict:
@@ -168,6 +168,7 @@ def cmd_plan(args) -> None:
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planner = _planner(args.planner)
+    _check_ablation(planner, args)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
@@ -249,11 +250,18 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
     }
 
 
+def _check_ablation(planner: str, args) -> None:
+    if getattr(args, "ablation", None) and planner in BASELINES:
+        raise SystemExit(f"error: --ablation changes ELAST's planner; it does not apply to "
+                         f"the {planner} baseline")
+
+
 def evaluate_from_args(args) -> dict:
     """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry)."""
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planner = _planner(args.planner)
+    _check_ablation(planner, args)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     res = evaluate(env_id, model, planner, args.cases, args.seed,

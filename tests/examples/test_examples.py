@@ -67,3 +67,31 @@ def test_cli_errors_are_clear(tmp_path):
     r = subprocess.run(elast + ["evaluate", "BlockAsym", "--model", str(ROOT / "models" / "BlockS"),
                                 "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode != 0 and "not for elast/BlockAsym-v0" in (r.stderr + r.stdout)
+
+
+@pytest.mark.parametrize("extra", [
+    ["--planner", "cem", "--cem-iterations", "2", "--cem-candidates", "64", "--cem-elite", "8"],
+    ["--planner", "gcbc"],
+    ["--planner", "elast", "--ablation", "no_rewire", "--n-iter", "1500"],
+])
+def test_cli_evaluate_baselines_and_ablations(tmp_path, extra):
+    elast = [sys.executable, "-m", "elast_cli.main"]
+    _run(elast + ["evaluate", "BlockS", "--cases", "1", "--difficulty", "easy", "--json",
+                  str(tmp_path / "e.json"), "--quiet", *extra], tmp_path)
+    res = json.loads((tmp_path / "e.json").read_text())
+    assert res["planner"] == extra[1] and len(res["cases"]) == 1
+    if "--ablation" in extra:
+        assert res["planner_cfg"]["rewire"] is False and res["ablation"] == "no_rewire"
+    if extra[1] == "cem":
+        assert res["planner_cfg"]["iterations"] == 2 and res["planner_cfg"]["horizon"] == 50
+
+
+def test_cli_baseline_errors(tmp_path):
+    elast = [sys.executable, "-m", "elast_cli.main"]
+    r = subprocess.run(elast + ["evaluate", "BlockS", "--planner", "cem", "--ablation",
+                                "no_rewire", "--cases", "1"], cwd=tmp_path, capture_output=True,
+                       text=True)
+    assert r.returncode != 0 and "does not apply" in r.stderr
+    r = subprocess.run(elast + ["evaluate", "BlockS", "--planner", "cem", "--cem-elite", "5000",
+                                "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode != 0 and "elite" in r.stderr
