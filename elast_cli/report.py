@@ -27,6 +27,7 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -328,9 +329,17 @@ def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: in
         pending[r_chunk.remote(ch, *deps)] = ch
     done, failed = 0, []
     t0 = time.perf_counter()
+
+    def _stop(signum, frame):  # SIGTERM behaves like Ctrl-C: stop, keep what is stored
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _stop)
     try:
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
+            # a short timeout keeps the driver responsive to Ctrl-C / SIGTERM
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            if not ready:
+                continue
             ch = pending.pop(ready[0])
             try:
                 res = ray.get(ready[0])
@@ -342,7 +351,12 @@ def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: in
             done += 1
             progress(f"[{done}/{len(todo)} {time.perf_counter() - t0:.0f} s] {ch.cell.key} "
                      f"{ch.path_name}: success {res['success_rate']:.2f}")
+    except KeyboardInterrupt:
+        progress(f"interrupted: {done} chunks stored in this run, {len(pending)} not finished;"
+                 " rerun the same command to resume")
+        summary["interrupted"] = True
     finally:
+        signal.signal(signal.SIGTERM, old)
         for ref in pending:
             ray.cancel(ref, force=True)
     summary |= {"chunks_done": done, "failed": failed}
@@ -587,6 +601,7 @@ def cmd_report(args) -> None:
                          f"{list(TASKS)}, methods {list(MAIN_METHODS) + list(ABLATION_GRID)}")
     store = GridStore(Path(args.results))
     command = "elast " + " ".join(sys.argv[1:]) if sys.argv[1:] else "elast report"
+    summary: dict = {}
     if not args.write_only:
         summary = run_grid(cells, store, cases=args.cases, chunk=args.chunk,
                            address=args.address, cpus=args.cpus,
@@ -604,6 +619,8 @@ def cmd_report(args) -> None:
     out = write_results_md(Path(args.out), store, all_cells, cases=args.cases,
                            chunk=args.chunk, command=command, figures=figs)
     print(f"wrote {out}")
+    if summary.get("interrupted"):
+        raise SystemExit(130)
 
 
 def add_parser(sub) -> None:
