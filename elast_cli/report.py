@@ -434,7 +434,10 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "(shown for training seed 0; seeds 1 and 2 use the `_s1`, `_s2` bundles; `elast "
         f"report` runs it in chunks of {chunk} cases with `--first-case`). OMPL's stock "
         "planners get "
-        f"{STOCK_TIME_LIMIT:g} s of planning per query; ELAST its Table 3 iteration budget.",
+        f"{STOCK_TIME_LIMIT:g} s of planning per query; ELAST its Table 3 iteration budget. "
+        "Planning times are wall-clock seconds on the machine that ran the chunk (each chunk "
+        "records its host), one thread per task; on a shared machine they carry its load, so "
+        "compare them within a table rather than with other runs.",
         "",
     ]
 

@@ -11,6 +11,18 @@ short name         id                         step limit  context (appended to i
 ``BlockParam8``    ``elast/BlockParam8-v0``   100         8 rectangles x (cx, cy, hw, hh, theta)
 =================  =========================  ==========  =====================================
 
+two PyBullet arms with the same API (``envs.arm``, ``envs.reach``; positions are joint angles
+and the end-effector's position):
+
+=================  =========================  ==========  =====================================
+``PlanarArm``      ``elast/PlanarArm-v0``     75          3 discs x (cx, cy, r)
+``Reach``          ``elast/Reach-v0``         150         none (Franka Panda, T obstacle)
+=================  =========================  ==========  =====================================
+
+and three Metaworld v3 tasks (MuJoCo, ``envs.metaworld_tasks``; metaworld and mujoco are
+imported only when one is made): ``Button`` (``elast/Button-v0``), ``Drawer``
+(``elast/Drawer-v0``) and ``Hammer`` (``elast/Hammer-v0``), 75 steps each, 4-d actions.
+
 Quick start::
 
     import numpy as np
@@ -36,6 +48,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from envs.arm import PlanarArmCfg, PlanarArmEnv
 from envs.block import (
     BlockAsymEnv,
     BlockCfg,
@@ -45,6 +58,7 @@ from envs.block import (
     BlockSEnv,
     Task,
 )
+from envs.reach import ReachCfg, ReachEnv
 
 ENV_IDS: dict[str, str] = {
     "BlockS": "elast/BlockS-v0",
@@ -58,14 +72,39 @@ _ENTRY_POINTS: dict[str, type[BlockEnv]] = {
     "BlockParam": BlockParamEnv,
     "BlockParam8": BlockParam8Env,
 }
+ARM_IDS: dict[str, str] = {
+    "PlanarArm": "elast/PlanarArm-v0",
+    "Reach": "elast/Reach-v0",
+}
+_ARM_ENTRY_POINTS: dict[str, type[BlockEnv]] = {
+    "PlanarArm": PlanarArmEnv,
+    "Reach": ReachEnv,
+}
+
+
+# by name only: importing envs must not import metaworld or mujoco
+METAWORLD_IDS: dict[str, str] = {
+    "Button": "elast/Button-v0",
+    "Drawer": "elast/Drawer-v0",
+    "Hammer": "elast/Hammer-v0",
+}
+
+
+def _all_ids() -> dict[str, str]:
+    return {**ENV_IDS, **ARM_IDS, **METAWORLD_IDS}
 
 
 def _register() -> None:
-    for short, env_id in ENV_IDS.items():
+    entry_points = {**_ENTRY_POINTS, **_ARM_ENTRY_POINTS}
+    for short, env_id in {**ENV_IDS, **ARM_IDS}.items():
         if env_id not in gym.registry:
-            cls = _ENTRY_POINTS[short]
+            cls = entry_points[short]
             gym.register(id=env_id, entry_point=f"{cls.__module__}:{cls.__name__}",
                          max_episode_steps=cls.default_max_steps)
+    for short, env_id in METAWORLD_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=f"envs.metaworld_tasks:{short}Env",
+                         max_episode_steps=75)  # appendix Table 6
 
 
 _register()
@@ -75,17 +114,17 @@ def resolve_env_id(name: str) -> str:
     """Full gymnasium id of an environment: ``"BlockS"`` (any case), ``"BlockS-v0"`` or
     ``"elast/BlockS-v0"`` -> ``"elast/BlockS-v0"``. Raises ValueError listing the known names."""
     key = str(name).strip().lower()
-    for short, env_id in ENV_IDS.items():
+    for short, env_id in _all_ids().items():
         if key in (short.lower(), env_id.lower(), env_id.split("/")[1].lower()):
             return env_id
-    known = ", ".join(f"{s} ({i})" for s, i in ENV_IDS.items())
+    known = ", ".join(f"{s} ({i})" for s, i in _all_ids().items())
     raise ValueError(f"unknown environment {name!r}; known: {known}")
 
 
 def short_name(name: str) -> str:
     """``"elast/BlockS-v0"`` (or any name ``resolve_env_id`` accepts) -> ``"BlockS"``."""
     env_id = resolve_env_id(name)
-    return next(s for s, i in ENV_IDS.items() if i == env_id)
+    return next(s for s, i in _all_ids().items() if i == env_id)
 
 
 def make(name: str, **kwargs: Any) -> gym.Env:
@@ -110,7 +149,9 @@ from envs.dataset import (  # noqa: E402
 )
 
 __all__ = [
+    "ARM_IDS",
     "ENV_IDS",
+    "METAWORLD_IDS",
     "BlockAsymEnv",
     "BlockCfg",
     "BlockEnv",
@@ -120,6 +161,10 @@ __all__ = [
     "CollectResult",
     "CoverageResult",
     "Dataset",
+    "PlanarArmCfg",
+    "PlanarArmEnv",
+    "ReachCfg",
+    "ReachEnv",
     "Task",
     "collect",
     "coverage",

@@ -148,11 +148,17 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
     context_names: ClassVar[tuple[str, ...]] = ()
     one_way: ClassVar[OneWay | None] = None
     drift: ClassVar[float] = 0.0  # flow speed inside ``one_way``, as a fraction of max_speed
+    cfg_class: ClassVar[type] = BlockCfg
+    position_names: ClassVar[tuple[str, str]] = ("x", "y")
+    """Names of the two controlled coordinates, the first two entries of ``info["state"]``."""
+    position_noun: ClassVar[str] = "block position"
+    easy_distance: ClassVar[tuple[float, float]] = (0.3, 1.0)
+    """Range of start-goal distances of "easy" test cases (state units)."""
     _scene_cache_size: ClassVar[int] = 16
 
     def __init__(self, render_mode: str | None = None, cfg: BlockCfg | None = None,
                  **overrides: Any):
-        cfg = dataclasses.replace(cfg or BlockCfg(), **overrides)
+        cfg = dataclasses.replace(cfg or self.cfg_class(), **overrides)
         if cfg.max_steps is None:
             cfg = dataclasses.replace(cfg, max_steps=self.default_max_steps)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -163,7 +169,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         S = cfg.image_size
         self.observation_space = gym.spaces.Box(0, 255, (S, S, 3), np.uint8)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.state_names: tuple[str, ...] = ("x", "y") + self.context_names
+        self.state_names: tuple[str, ...] = self.position_names + self.context_names
         self._scenes: OrderedDict[bytes | None, _Scene] = OrderedDict()
         self._client = p.connect(p.DIRECT)
         self._visuals = False  # PyBullet visual shapes, only needed by pybullet_image()
@@ -218,11 +224,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         scene = self._scenes.get(k)
         if scene is None:
             obstacles = self._obstacles(context)
-            S = self.cfg.image_size
-            labels = rasterise_obstacles(obstacles, self.cfg.half_size, S).astype(np.uint8)
-            background = np.empty((S, S, 3), np.uint8)
-            background[:] = BACKGROUND_RGB
-            background[labels == LABEL_OBSTACLE] = OBSTACLE_RGB
+            background, labels = self._render_background(obstacles)
             scene = _Scene(context, obstacles, background, labels, grid)
             self._scenes[k] = scene
             if len(self._scenes) > self._scene_cache_size:
@@ -230,6 +232,33 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             self._scenes.move_to_end(k)
         return scene
+
+    def _render_background(self, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The scene without the block: rgb (S, S, 3) uint8 and labels (S, S) uint8."""
+        S = self.cfg.image_size
+        labels = rasterise_obstacles(obstacles, self.cfg.half_size, S).astype(np.uint8)
+        background = np.empty((S, S, 3), np.uint8)
+        background[:] = BACKGROUND_RGB
+        background[labels == LABEL_OBSTACLE] = OBSTACLE_RGB
+        return background, labels
+
+    def _free(self, points: np.ndarray, scene: _Scene) -> np.ndarray:
+        """Whether each position (N, 2) is free in the scene: (N,) bool."""
+        return is_free(points, scene.obstacles, self.cfg.half_size, self.cfg.block_half)
+
+    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
+        """Whether the straight line from position a (2,) to b (2,) stays free."""
+        return segment_is_free(a, b, scene.obstacles, self.cfg.half_size, self.cfg.block_half)
+
+    def _position_box(self) -> tuple[Any, Any]:
+        """Bounds (low, high), scalars or (2,), of the positions ``sample_free_positions``
+        draws from before the free-space test."""
+        H, h = self.cfg.half_size, self.cfg.block_half
+        return -H + h, H - h
+
+    def _reached(self, pos: np.ndarray, goal: np.ndarray) -> bool:
+        """Success test: within ``goal_tol`` of the goal (Euclidean)."""
+        return bool(np.linalg.norm(pos - goal) <= self.cfg.goal_tol)
 
     def _current_or(self, context: np.ndarray | None) -> _Scene:
         return self._scene if context is None else self._scene_for(context)
@@ -264,7 +293,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _build_world(self) -> None:
         """(Re)create the whole PyBullet world for the current scene, block at ``_pos``."""
-        cid, H, h = self._client, self.cfg.half_size, self.cfg.block_half
+        cid, H = self._client, self.cfg.half_size
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, 0, physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=self.cfg.control_dt / self.cfg.substeps,
@@ -274,10 +303,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
                      (H + T, 0, T, H + 2 * T, 0), (-H - T, 0, T, H + 2 * T, 0)):
             self._box(wall)
         self._obstacle_ids = [self._box(o) for o in self._scene.obstacles]
-        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[h, h, 0.15], physicsClientId=cid)
-        vis = (p.createVisualShape(p.GEOM_BOX, halfExtents=[h, h, 0.15],
-                                   rgbaColor=[c / 255 for c in BLOCK_RGB] + [1],
-                                   physicsClientId=cid) if self._visuals else -1)
+        col, vis = self._block_shapes()
         # fixed base + prismatic x + prismatic y: orientation and z are fixed by construction
         self._block_id = p.createMultiBody(
             baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
@@ -296,6 +322,15 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         p.setJointMotorControlArray(self._block_id, [0, 1], p.VELOCITY_CONTROL,
                                     targetVelocities=[0.0, 0.0],
                                     forces=[self.cfg.motor_force] * 2, physicsClientId=cid)
+
+    def _block_shapes(self) -> tuple[int, int]:
+        """Collision and visual shape ids (visual -1 without visuals) of the moving body."""
+        cid, h = self._client, self.cfg.block_half
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[h, h, 0.15], physicsClientId=cid)
+        vis = (p.createVisualShape(p.GEOM_BOX, halfExtents=[h, h, 0.15],
+                                   rgbaColor=[c / 255 for c in BLOCK_RGB] + [1],
+                                   physicsClientId=cid) if self._visuals else -1)
+        return col, vis
 
     def _velocity(self, pos: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Commanded velocity after the environment's flow: inside ``one_way`` the component
@@ -338,8 +373,8 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             scene = self._scene_for(task.context)
             start, goal = task.start, task.goal
         start = np.asarray(start, dtype=np.float64).reshape(2)
-        if not is_free(start, scene.obstacles, self.cfg.half_size, self.cfg.block_half)[0]:
-            raise ValueError(f"start {start} is not a free block position in {self.name}")
+        if not self._free(start[None], scene)[0]:
+            raise ValueError(f"start {start} is not a free {self.position_noun} in {self.name}")
         self._scene = scene
         self._pos = start
         self._goal = np.asarray(goal, dtype=np.float64).reshape(2)
@@ -355,7 +390,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         self._simulate(np.clip(a, -1.0, 1.0))
         self._elapsed += 1
         dist = float(np.linalg.norm(self._pos - self._goal))
-        terminated = dist <= self.cfg.goal_tol
+        terminated = self._reached(self._pos, self._goal)
         truncated = (not terminated) and self._elapsed >= self.max_steps
         self._obs = self.render_state(self._pos)
         return self._obs.copy(), -dist, terminated, truncated, self._info()
@@ -380,8 +415,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             logger.debug("close() in __del__ failed", exc_info=True)
 
     def _info(self) -> dict[str, Any]:
-        return {"state": self.state(), "success": bool(
-            np.linalg.norm(self._pos - self._goal) <= self.cfg.goal_tol),
+        return {"state": self.state(), "success": self._reached(self._pos, self._goal),
             "goal": self._goal.astype(np.float32)}
 
     # -- state and images ----------------------------------------------------------------
@@ -490,12 +524,12 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         float32."""
         scene = self._current_or(context)
         grid = self._grid(scene)
-        H, h = self.cfg.half_size, self.cfg.block_half
+        lo, hi = self._position_box()
         out = np.empty((0, 2), np.float32)
         while out.shape[0] < n:
-            cand = rng.uniform(-H + h, H - h, size=(max(2 * (n - out.shape[0]), 8), 2))
+            cand = rng.uniform(lo, hi, size=(max(2 * (n - out.shape[0]), 8), 2))
             cand = cand.astype(np.float32)
-            ok = is_free(cand, scene.obstacles, H, h)
+            ok = self._free(cand, scene)
             flat = grid.cell_of(cand)
             ok &= grid.main_component.ravel()[flat]
             out = np.concatenate([out, cand[ok]])
@@ -525,7 +559,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             start = np.asarray(start, np.float32)
             goal = np.asarray(goal, np.float32)
             pts = np.stack([start, goal])
-            if not is_free(pts, scene.obstacles, self.cfg.half_size, self.cfg.block_half).all():
+            if not self._free(pts, scene).all():
                 continue
             if difficulty != "easy" and self._grid(scene).distances(
                     start[None], goal[None])[0] > budget:
@@ -542,15 +576,15 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _sample_easy(self, rng: np.random.Generator,
                      scene: _Scene) -> tuple[np.ndarray, np.ndarray]:
-        """A nearby goal (0.3-1.0 away) reachable in a straight line (not through a stream)."""
-        H, h = self.cfg.half_size, self.cfg.block_half
+        """A nearby goal (``easy_distance`` away, 0.3-1.0 for the blocks) reachable in a
+        straight line (not through a stream)."""
         while True:
             start = self.sample_free_positions(rng, 1, scene.context)[0].astype(np.float64)
-            r, th = rng.uniform(0.3, 1.0), rng.uniform(0, 2 * np.pi)
+            r, th = rng.uniform(*self.easy_distance), rng.uniform(0, 2 * np.pi)
             goal = start + r * np.array([np.cos(th), np.sin(th)])
-            if not is_free(goal, scene.obstacles, H, h)[0]:
+            if not self._free(goal[None], scene)[0]:
                 continue
-            if not segment_is_free(start, goal, scene.obstacles, H, h):
+            if not self._segment_free(start, goal, scene):
                 continue
             if self.one_way is not None:
                 t = np.linspace(0, 1, 50)[:, None]

@@ -10,7 +10,7 @@ A dataset is a directory::
                         context_params (C, P) float32
     shard_00000.npz     up to ``shard_size`` (100) episodes each:
     shard_00001.npz       obs      (n, T+1, 64, 64, 3) uint8   image s_0 .. s_T
-    ...                   actions  (n, T, 2) float32           a_t in [-1, 1]^2
+    ...                   actions  (n, T, A) float32           a_t in [-1, 1]^A (A: 2, Metaworld 4)
                           states   (n, T+1, S) float32         true state (x, y[, context])
                           context_index (n,) int64             parameterised envs only
 
@@ -28,7 +28,8 @@ an uninterrupted one. Shards are written to ``*.tmp`` and renamed.
 
 Random policy: uniform actions in the bounds, each held for a uniform number of steps in
 ``[hold_min, hold_max]`` (1-6), from starts uniform over the free space (its main connected
-component).
+component). ``CollectCfg.policy = "env"`` hands each episode to the environment's
+``collect_episode(rng, T)`` instead (the Metaworld tasks, ``envs.metaworld_tasks``).
 
 Command line (``envs/__main__.py``)::
 
@@ -88,6 +89,10 @@ class CollectCfg:
     every step give a random walk that stays near its start."""
     hold_max: int = 6
     """Most steps an action is held; longer holds run into walls and pile up there."""
+    policy: str = "held-uniform"
+    """"held-uniform" (above), or "env": the environment's own ``collect_episode(rng, T)``,
+    for envs whose objects a random policy never reaches (the Metaworld tasks: held random
+    actions mixed with noisy segments of the scripted policy, ``envs.metaworld_tasks``)."""
 
 
 DEFAULT_COLLECT: dict[str, CollectCfg] = {  # appendix Tables 4 and 5 (and D.7)
@@ -95,6 +100,11 @@ DEFAULT_COLLECT: dict[str, CollectCfg] = {  # appendix Tables 4 and 5 (and D.7)
     "elast/BlockAsym-v0": CollectCfg(episodes=1000),
     "elast/BlockParam-v0": CollectCfg(episodes=300 * 20, per_context=20),
     "elast/BlockParam8-v0": CollectCfg(episodes=1000 * 20, per_context=20),
+    "elast/PlanarArm-v0": CollectCfg(episodes=300 * 20, per_context=20),
+    "elast/Reach-v0": CollectCfg(episodes=1000, horizon=50),
+    "elast/Button-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
+    "elast/Drawer-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
+    "elast/Hammer-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
 }
 
 
@@ -119,7 +129,7 @@ class Dataset:
 
     env_id: str
     obs: np.ndarray | None  # (N, T+1, 64, 64, 3) uint8; None if loaded with images=False
-    actions: np.ndarray  # (N, T, 2) float32
+    actions: np.ndarray  # (N, T, A) float32
     states: np.ndarray  # (N, T+1, S) float32
     context_index: np.ndarray | None  # (N,) int64
     context_images: np.ndarray | None  # (C, 64, 64, 3) uint8
@@ -227,12 +237,17 @@ def _collect_shard(env: Any, rng: np.random.Generator, episodes: range, cfg: Col
     n, T = len(episodes), cfg.horizon
     S = env.cfg.image_size
     obs = np.empty((n, T + 1, S, S, 3), np.uint8)
-    actions = np.empty((n, T, 2), np.float32)
+    actions = np.empty((n, T, env.action_space.shape[0]), np.float32)
     states = np.empty((n, T + 1, len(env.state_names)), np.float32)
     ctx_index = np.empty(n, np.int64)
     for i, e in enumerate(episodes):
         ci = e // cfg.per_context if contexts is not None else 0
         ctx = contexts[ci] if contexts is not None else None
+        if cfg.policy == "env":
+            obs[i], actions[i], states[i] = env.collect_episode(rng, T)
+            ctx_index[i] = ci
+            bar.update(1)
+            continue
         start = env.sample_free_positions(rng, 1, ctx)[0]
         acts = _held_actions(rng, T, cfg.hold_min, cfg.hold_max)
         # the goal is irrelevant to the data; put it at the start
@@ -260,8 +275,10 @@ def _plan_meta(env: Any, env_id: str, cfg: CollectCfg, seed: int) -> dict[str, A
         "n_shards": math.ceil(cfg.episodes / cfg.shard_size),
         "action_low": env.action_space.low.tolist(), "action_high": env.action_space.high.tolist(),
         "state_layout": list(env.state_names), "obs_shape": list(env.observation_space.shape),
-        "policy": {"name": "held-uniform", "hold_min": cfg.hold_min, "hold_max": cfg.hold_max},
-        "env_cfg": dataclasses.asdict(env.cfg),
+        "policy": ({"name": "held-uniform", "hold_min": cfg.hold_min, "hold_max": cfg.hold_max}
+                   if cfg.policy == "held-uniform" else {"name": cfg.policy}),
+        # through JSON, so tuples compare equal to the lists a resumed meta.json holds
+        "env_cfg": json.loads(json.dumps(dataclasses.asdict(env.cfg))),
         "rng": "shard k: default_rng([seed, 0, k]); contexts: default_rng([seed, 1])",
         "contexts": None, "shards": [], "complete": False, "created": _now(),
     }
@@ -274,7 +291,8 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
     """Collect (or resume collecting) a random-policy dataset into ``out_dir``.
 
     Defaults follow appendix Tables 4/5 (``DEFAULT_COLLECT``): 1000 x 25 steps for BlockS
-    and BlockAsym; 300 contexts x 20 x 25 for BlockParam; 1000 x 20 x 25 for BlockParam8.
+    and BlockAsym; 300 contexts x 20 x 25 for BlockParam; 1000 x 20 x 25 for BlockParam8;
+    300 x 20 x 25 for PlanarArm; 1000 x 50 for Reach.
     An existing directory with the same settings is resumed (verified shards are kept);
     different settings are refused unless ``overwrite``, which deletes the dataset's files.
     """
@@ -439,7 +457,7 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
         raise DatasetError(f"{path} is incomplete ({len(meta['shards'])} of {meta['n_shards']} "
                            f"shards): the collection was interrupted; "
                            f"{_resume_hint(meta, path)}")
-    T, S = meta["horizon"], len(meta["state_layout"])
+    T, S, A = meta["horizon"], len(meta["state_layout"]), len(meta["action_low"])
     H, W, Ch = meta["obs_shape"]
     param = meta.get("per_context") is not None
     ctx_images = ctx_params = None
@@ -462,7 +480,7 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
             arrays = {k: z[k] for k in z.files if images or k != "obs"}
         if images:
             _check(arrays.get("obs"), (n, T + 1, H, W, Ch), np.uint8, "obs", f)
-        _check(arrays.get("actions"), (n, T, 2), np.float32, "actions", f)
+        _check(arrays.get("actions"), (n, T, A), np.float32, "actions", f)
         _check(arrays.get("states"), (n, T + 1, S), np.float32, "states", f)
         if param:
             _check(arrays.get("context_index"), (n,), np.int64, "context_index", f)
@@ -510,6 +528,9 @@ def coverage(dataset: Dataset, env: gym.Env | str | None = None, cells: int = 16
     e = gym.make(env or dataset.env_id, disable_env_checker=True) if own else env
     base = e.unwrapped
     try:
+        if not hasattr(base, "free_space_mask"):
+            raise DatasetError(f"coverage is defined for the planar envs only; for "
+                               f"{dataset.env_id} see MetaworldEnv.object_motion")
         H = base.cfg.half_size
         pos = dataset.states[..., :2]  # (N, T+1, 2)
 

@@ -2,7 +2,8 @@
 images, the context image where there is one), the geodesic controller's path, and frames of
 a random-policy trajectory as the dataset records them.
 
-    python -m envs.figures docs/img        # writes docs/img/env_<name>.png
+    python -m envs.figures docs/img        # writes docs/img/env_<name>.png (blocks, arms)
+    python -m envs.figures docs/img --metaworld   # Button, Drawer, Hammer: start, goal, data
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs import ENV_IDS, make
+from envs import ARM_IDS, ENV_IDS, METAWORLD_IDS, make, resolve_env_id
 from envs.controllers import rollout
 from envs.dataset import CollectCfg, _collect_shard
 
@@ -44,7 +45,9 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
             panels.append(("context", task.context_image))
         panels.append(("geodesic path", base.context_image(task.context)))
         panels += [(f"data t={t}", frames[t]) for t in (0, 8, 16, 25)]
-        H = base.cfg.half_size
+        # the arms: the image shows the workspace, states are joint angles (drawn at the tip)
+        H = getattr(base.cfg, "workspace_half", base.cfg.half_size)
+        to_xy = getattr(base, "tip_positions", lambda q: np.asarray(q).reshape(-1, 2))
         fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
         for ax, (title, img) in zip(axes, panels):
             ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest")
@@ -52,10 +55,10 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
             ax.set_xticks([])
             ax.set_yticks([])
             if title == "geodesic path":
-                xy = path.states[:, :2]
+                xy = to_xy(path.states[:, :2])
                 ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:red", lw=1)
-                ax.plot(*task.start, "o", color="tab:red", ms=3)
-                ax.plot(*task.goal, "*", color="tab:green", ms=6)
+                ax.plot(*to_xy(task.start)[0], "o", color="tab:red", ms=3)
+                ax.plot(*to_xy(task.goal)[0], "*", color="tab:green", ms=6)
                 if base.one_way is not None:
                     x0, x1, y0, y1 = base.one_way.box
                     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--",
@@ -64,7 +67,46 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
                                 arrowprops={"arrowstyle": "->", "color": "tab:blue"})
                 ax.set_xlabel(f"{path.steps} steps, {'ok' if path.success else 'failed'}",
                               fontsize=6, labelpad=1)
-        fig.suptitle(f"{ENV_IDS[name]} ({task.difficulty} test case)", fontsize=8, y=0.98)
+        fig.suptitle(f"{resolve_env_id(name)} ({task.difficulty} test case)", fontsize=8, y=0.98)
+        fig.tight_layout(pad=0.3, rect=(0, 0, 1, 0.92))
+        out.mkdir(parents=True, exist_ok=True)
+        dest = out / f"env_{name}.png"
+        fig.savefig(dest)
+        plt.close(fig)
+        return dest
+    finally:
+        env.close()
+
+
+def metaworld_figure(name: str, out: Path, seed: int = 0) -> Path:
+    """Write ``out/env_<name>.png`` for a Metaworld task: a test case's start and goal images
+    and frames of a data episode (the first of a few in which an object moves)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = make(name)
+    base = env.unwrapped
+    try:
+        task = base.sample_task(np.random.default_rng(seed))
+        start, _ = env.reset(options={"task": task})
+        rng = np.random.default_rng([seed, 2])
+        for _ in range(8):
+            frames, _, states = base.collect_episode(rng, 50)
+            if min(base.object_motion(states[None]).moved.values()) > 0:
+                break
+        panels = [("start", start), (f"goal ({task.scripted_steps} scripted steps)",
+                                     task.goal_image)]
+        panels += [(f"data t={t}", frames[t]) for t in (0, 10, 20, 30, 40, 50)]
+        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
+        for ax, (title, img) in zip(axes, panels):
+            ax.imshow(img, interpolation="nearest")
+            ax.set_title(title, fontsize=6)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.suptitle(f"{resolve_env_id(name)}: a test case and a data episode (64x64)",
+                     fontsize=8, y=0.98)
         fig.tight_layout(pad=0.3, rect=(0, 0, 1, 0.92))
         out.mkdir(parents=True, exist_ok=True)
         dest = out / f"env_{name}.png"
@@ -79,8 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m envs.figures")
     parser.add_argument("out", nargs="?", default="docs/img")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--metaworld", action="store_true",
+                        help="only the Metaworld tasks (needs metaworld and mujoco)")
     args = parser.parse_args(argv)
-    for name in ENV_IDS:
+    if args.metaworld:
+        for name in METAWORLD_IDS:
+            print(metaworld_figure(name, Path(args.out), args.seed))
+        return 0
+    for name in {**ENV_IDS, **ARM_IDS}:
         print(env_figure(name, Path(args.out), args.seed))
     return 0
 

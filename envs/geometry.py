@@ -1,5 +1,5 @@
-"""Planar scene geometry shared by the block environments: collision tests, rasterisation and
-the configuration-space grid behind the geodesic distances.
+"""Planar scene geometry shared by the block and arm environments: collision tests,
+rasterisation and the configuration-space grid behind the geodesic distances.
 
 Conventions
 -----------
@@ -14,13 +14,17 @@ Conventions
   ``(r, c)`` shows the scene at its centre ``x = -H + (c + 0.5) s``, ``y = H - (r + 0.5) s``,
   ``s = 2H / size``.
 - Grids (``ConfigGrid``): ``mask[i, j]`` is the cell with x index ``i`` and y index ``j``; cell
-  centres ``-H + (k + 0.5) res``. To display a grid like an image use ``mask.T[::-1]``.
+  centres ``-H + (k + 0.5) res``. To display a grid like an image use ``mask.T[::-1]``. The
+  grid's two coordinates need not be a position: PlanarArm's grid is over its joint angles,
+  with the arm's own collision test passed as ``free``.
+- Discs: an ``(K, 3)`` float array, one row ``(cx, cy, r)`` per disc (PlanarArm's obstacles).
 """
 
 from __future__ import annotations
 
 import logging
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,6 +156,78 @@ def block_coverage(pos: np.ndarray, block_half: float, half_size: float,
     return slice(r0, r1), slice(c0, c1), (cy[:, None] * cx[None, :]).astype(np.float32)
 
 
+def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from each point to each segment: points (N, 2), segment ends a, b (M, 2) ->
+    (N, M) float64."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+    ab = np.asarray(b, dtype=np.float64).reshape(-1, 2) - a
+    # component-wise: reductions over a trailing axis of 2 are several times slower
+    dx = pts[:, :1] - a[:, 0]
+    dy = pts[:, 1:] - a[:, 1]
+    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / np.maximum(np.sum(ab * ab, axis=1), 1e-300),
+                0.0, 1.0)
+    return np.hypot(dx - t * ab[:, 0], dy - t * ab[:, 1])
+
+
+def rect_signed_distance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """Signed distance from each point to each rectangle: points (N, 2), obstacles (K, 5) ->
+    (N, K) float64, negative inside (minus the depth to the nearest edge)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+    obs = np.asarray(obstacles, dtype=np.float64).reshape(1, -1, 5)
+    d = pts - obs[..., :2]
+    c, s = np.cos(obs[..., 4]), np.sin(obs[..., 4])
+    local = np.stack([np.abs(c * d[..., 0] + s * d[..., 1]) - obs[..., 2],
+                      np.abs(-s * d[..., 0] + c * d[..., 1]) - obs[..., 3]], axis=-1)
+    outside = np.linalg.norm(np.maximum(local, 0.0), axis=-1)
+    return outside + np.minimum(local.max(axis=-1), 0.0)
+
+
+def rasterise_discs(discs: np.ndarray, half_size: float, size: int) -> np.ndarray:
+    """Disc mask of the image: (size, size) bool, True where a pixel centre is covered."""
+    xs, ys = pixel_centres(half_size, size)
+    X, Y = np.meshgrid(xs, ys)  # (row, col)
+    mask = np.zeros((size, size), dtype=bool)
+    for cx, cy, r in np.asarray(discs, dtype=np.float64).reshape(-1, 3):
+        mask |= (X - cx) ** 2 + (Y - cy) ** 2 <= r * r
+    return mask
+
+
+def capsule_distances(a: np.ndarray, b: np.ndarray, radius: float, half_size: float,
+                      size: int) -> tuple[slice, slice, np.ndarray]:
+    """Distances from the pixel centres around the capsule of radius ``radius`` round the
+    segment a-b (both (2,)) to the segment: the pixel window (rows, cols) that holds every
+    pixel the capsule touches, and (h, w) float64 distances over it (the capsule covers the
+    pixel centres where they are <= radius)."""
+    s = 2.0 * half_size / size
+    a = np.asarray(a, dtype=np.float64).reshape(2)
+    b = np.asarray(b, dtype=np.float64).reshape(2)
+    lo, hi = np.minimum(a, b) - radius - s, np.maximum(a, b) + radius + s
+    c0 = max(int(np.floor((lo[0] + half_size) / s)), 0)
+    c1 = min(int(np.ceil((hi[0] + half_size) / s)), size)
+    r0 = max(int(np.floor((half_size - hi[1]) / s)), 0)
+    r1 = min(int(np.ceil((half_size - lo[1]) / s)), size)
+    if c1 <= c0 or r1 <= r0:
+        return slice(0, 0), slice(0, 0), np.zeros((0, 0))
+    xs = -half_size + (np.arange(c0, c1) + 0.5) * s
+    ys = half_size - (np.arange(r0, r1) + 0.5) * s
+    px = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)  # row-major
+    d = segment_distances(px, a[None], b[None])[:, 0].reshape(r1 - r0, c1 - c0)
+    return slice(r0, r1), slice(c0, c1), d
+
+
+def capsule_coverage(a: np.ndarray, b: np.ndarray, radius: float, half_size: float,
+                     size: int) -> tuple[slice, slice, np.ndarray]:
+    """Anti-aliased footprint of the 2-D capsule (the points within ``radius`` of the segment
+    a-b, both (2,)): the pixel window it touches and, per pixel of it, the covered fraction
+    (h, w) float32, approximated from the distance d of the pixel centre to the segment as
+    ``clip(0.5 + (radius - d) / s, 0, 1)`` (s: the pixel side), exact for a straight edge
+    along the rows or columns. A disc is the capsule with a == b."""
+    rows, cols, d = capsule_distances(a, b, radius, half_size, size)
+    s = 2.0 * half_size / size
+    return rows, cols, np.clip(0.5 + (radius - d) / s, 0.0, 1.0).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class OneWay:
     """A region whose flow forbids motion against ``direction`` (the BlockAsym stream).
@@ -174,7 +250,8 @@ class ConfigGrid:
     """Occupancy grid of the block's configuration space for one obstacle layout, with exact
     shortest paths on it.
 
-    A cell is free when the block centred at the cell centre fits (exact test). Edges join
+    A cell is free when the block centred at the cell centre fits (exact test), or, with
+    ``free`` given, when ``free`` says so (``obstacles`` and ``block_half`` then unused). Edges join
     free cells in a 16-neighbourhood whose connecting segment crosses only free cells; edge
     cost is the Euclidean length. A ``OneWay`` region removes every edge that leaves a cell in
     the region with a component against the flow, so distances become directed.
@@ -185,7 +262,8 @@ class ConfigGrid:
     """
 
     def __init__(self, obstacles: np.ndarray, half_size: float, block_half: float,
-                 cells: int = 128, one_way: OneWay | None = None, cache_size: int = 128):
+                 cells: int = 128, one_way: OneWay | None = None, cache_size: int = 128,
+                 free: Callable[[np.ndarray], np.ndarray] | None = None):
         self.half_size = float(half_size)
         self.block_half = float(block_half)
         self.cells = int(cells)
@@ -195,8 +273,9 @@ class ConfigGrid:
         self.centres = -half_size + (np.arange(cells) + 0.5) * self.res  # (G,)
         X, Y = np.meshgrid(self.centres, self.centres, indexing="ij")
         self._points = np.stack([X.ravel(), Y.ravel()], axis=1)  # (G*G, 2), flat = i*G + j
-        self.mask = is_free(self._points, self.obstacles, half_size, block_half).reshape(
-            cells, cells)  # (G, G) bool
+        ok = (free(self._points) if free is not None
+              else is_free(self._points, self.obstacles, half_size, block_half))
+        self.mask = np.asarray(ok, dtype=bool).reshape(cells, cells)  # (G, G) bool
         labels, n = ndimage.label(self.mask, structure=np.ones((3, 3), dtype=bool))
         if n == 0:
             raise ValueError("the obstacle layout leaves no free space for the block")

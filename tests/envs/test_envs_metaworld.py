@@ -1,0 +1,191 @@
+"""The Metaworld tasks (Button, Drawer, Hammer): gymnasium surface, determinism, exact goal
+images, test cases that the scripted policy solves and a straight line does not, and a data
+policy whose episodes move the objects."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+try:  # a broken mujoco raises OSError on import, not ImportError
+    import metaworld  # noqa: F401
+except (ImportError, OSError) as e:
+    pytest.skip(f"metaworld/mujoco unavailable: {e}", allow_module_level=True)
+
+import envs
+from envs.metaworld_tasks import ENVS, MetaworldTask
+
+pytestmark = pytest.mark.mujoco
+
+NAMES = list(envs.METAWORLD_IDS)
+STATE_DIMS = {"Button": 7, "Drawer": 7, "Hammer": 12}
+
+
+@pytest.fixture(scope="module")
+def made():
+    out = {n: envs.make(n) for n in NAMES}
+    yield out
+    for e in out.values():
+        e.close()
+
+
+@pytest.fixture(scope="module")
+def tasks(made):
+    """10 test cases per task, drawn once (sampling runs the scripted policy)."""
+    return {n: [made[n].unwrapped.sample_task(np.random.default_rng([20, k])) for k in range(10)]
+            for n in NAMES}
+
+
+def test_registered_lazily_and_resolved():
+    for short, env_id in envs.METAWORLD_IDS.items():
+        assert env_id in gym.registry and gym.registry[env_id].max_episode_steps == 75
+        assert envs.resolve_env_id(short.lower()) == env_id
+        assert envs.short_name(env_id) == short
+    code = ("import sys, envs; bad = [m for m in ('mujoco', 'metaworld') if m in sys.modules]; "
+            "sys.exit(str(bad) if bad else 0)")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_missing_simulator_says_what_to_install():
+    code = ("import sys; sys.modules['metaworld'] = None\n"
+            "import envs\n"
+            "try:\n    envs.make('Button')\n"
+            "except ImportError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    assert "pip install 'metaworld>=3'" in out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_check_env(made, name):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(made[name].unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_spaces_info_and_task(made, tasks, name):
+    env = made[name]
+    u = env.unwrapped
+    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    assert env.action_space == gym.spaces.Box(-1, 1, (4,), np.float32)
+    assert u.max_steps == 75 and env.spec.max_episode_steps == 75
+    task = tasks[name][0]
+    assert isinstance(task, MetaworldTask) and task.context is None
+    assert task.start.shape == task.goal.shape == (STATE_DIMS[name],)
+    assert task.goal_image.shape == (64, 64, 3) and task.goal_image.dtype == np.uint8
+    obs, info = env.reset(seed=0, options={"task": task})
+    assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8
+    assert info["state"].dtype == np.float32 and len(u.state_names) == STATE_DIMS[name]
+    np.testing.assert_allclose(info["state"], task.start, atol=1e-6)
+    assert info["success"] is False
+    np.testing.assert_array_equal(info["goal"], task.goal)
+    # start and objects inside the declared ranges
+    lo, hi = (np.asarray(b) for b in u.hand_box)
+    olo, ohi = u.objects_range
+    assert np.all((lo <= task.hand_init) & (task.hand_init <= hi))
+    assert np.all((olo <= task.objects_init) & (task.objects_init <= ohi))
+    assert np.linalg.norm(task.start[:3] - task.hand_init) < 0.03  # the hand went there
+    assert not np.array_equal(obs, task.goal_image)
+    # a far-out action is clipped to the box, not rejected
+    obs, reward, term, trunc, info = env.step(np.array([5, 0, 0, 0], np.float32))
+    assert reward == 0.0 and not term and not trunc
+    assert abs(info["state"][0] - task.start[0]) < 0.015
+    with pytest.raises(ValueError, match="finite"):
+        u.step(np.array([np.nan, 0, 0, 0], np.float32))
+    with pytest.raises(ValueError, match="difficulty"):
+        u.sample_task(np.random.default_rng(0), "impossible")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_goal_image_is_exact_and_success_terminates(made, tasks, name):
+    """Replaying the scripted policy through the public API reaches success at the recorded
+    step, and the goal image bitwise ``goal_extra_steps`` later."""
+    env = made[name]
+    u = env.unwrapped
+    task = tasks[name][1]
+    obs, _ = env.reset(options={"task": task})
+    # the saved state renders exactly (objects are placed per episode: reset first)
+    np.testing.assert_array_equal(u.render_sim_state(task.goal_sim_state), task.goal_image)
+    np.testing.assert_array_equal(u.render_image(), obs)  # and the episode is left as it was
+    for t in range(task.scripted_steps):
+        obs, reward, term, trunc, info = env.step(u.scripted_action())
+        assert term == (t == task.scripted_steps - 1)
+        assert not trunc or t == u.max_steps - 1  # gymnasium's TimeLimit truncates at 75
+    assert info["success"] and reward == 1.0
+    for _ in range(u.cfg.goal_extra_steps):
+        obs, *_ = u.step(u.scripted_action())
+    np.testing.assert_array_equal(obs, task.goal_image)
+    np.testing.assert_array_equal(u.state(), task.goal)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_same_task_same_images(name):
+    a, b = envs.make(name), envs.make(name)
+    try:
+        ta = a.unwrapped.sample_task(np.random.default_rng(11))
+        tb = b.unwrapped.sample_task(np.random.default_rng(11))
+        for field in ("start", "goal", "goal_image", "hand_init", "objects_init"):
+            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
+        actions = np.random.default_rng(2).uniform(-1, 1, (15, 4)).astype(np.float32)
+        oa, _ = a.reset(options={"task": ta})
+        ob, _ = b.reset(options={"task": ta})
+        np.testing.assert_array_equal(oa, ob)
+        for act in actions:
+            oa, _, _, _, ia = a.step(act)
+            ob, _, _, _, ib = b.step(act)
+            np.testing.assert_array_equal(oa, ob)
+            np.testing.assert_array_equal(ia["state"], ib["state"])
+        # history does not leak into a new episode
+        a.reset(options={"task": ta})
+        again = [a.step(act)[0] for act in actions]
+        np.testing.assert_array_equal(again[-1], oa)
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_scripted_policy_solves_and_straight_line_fails(made, tasks, name):
+    u = made[name].unwrapped
+    scripted = [u.rollout(t, "scripted") for t in tasks[name]]
+    straight = [u.rollout(t, "straight") for t in tasks[name]]
+    assert np.mean([r.success for r in scripted]) >= 0.9
+    assert max(r.steps for r in scripted if r.success) <= 75
+    assert np.mean([r.success for r in straight]) <= 0.2
+    # the straight line does get its hand to (or against something near) the goal's hand
+    assert np.median([r.final_distance for r in straight]) < 0.06
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_data_policy_moves_the_objects(made, name):
+    """Pure held-random actions move no object; the data policy does in many episodes.
+    Rendering is stubbed out: the statistic reads only the true states."""
+    u = made[name].unwrapped
+    render, u.render_image = u.render_image, lambda: np.zeros((64, 64, 3), np.uint8)
+    try:
+        rng = np.random.default_rng(3)
+        states = np.stack([u.collect_episode(rng, 50)[2] for _ in range(12)])
+    finally:
+        u.render_image = render
+    m = ENVS[name].object_motion(states)
+    assert min(m.moved.values()) >= (0.1 if name == "Hammer" else 0.25), m
+
+
+def test_collect_and_load_dataset(tmp_path):
+    r = envs.collect("Drawer", tmp_path / "d", episodes=2, shard_size=1, progress=False)
+    assert r.n_shards == 2
+    d = envs.load_dataset(tmp_path / "d", "Drawer")
+    assert d.obs.shape == (2, 51, 64, 64, 3) and d.actions.shape == (2, 50, 4)
+    assert d.states.shape == (2, 51, 7) and np.abs(d.actions).max() <= 1.0
+    assert d.meta["policy"] == {"name": "env"} and d.meta["horizon"] == 50
+    again = envs.collect("Drawer", tmp_path / "d2", episodes=2, shard_size=1, progress=False)
+    assert again.n_shards == 2
+    for s1, s2 in zip(d.meta["shards"], envs.load_dataset(tmp_path / "d2").meta["shards"]):
+        assert s1["sha256"] == s2["sha256"]  # bitwise reproducible
+    resumed = envs.collect("Drawer", tmp_path / "d", episodes=2, shard_size=1, progress=False)
+    assert resumed.shards_written == 0 and resumed.shards_skipped == 2
