@@ -256,6 +256,20 @@ def _check_ablation(planner: str, args) -> None:
                          f"the {planner} baseline")
 
 
+def planner_cfg_from_args(args) -> dict:
+    """The planner configuration that `elast evaluate` with ``args`` records in its
+    ``planner_cfg`` (the report compares it to decide whether a stored chunk is stale)."""
+    env_id = resolve_env(args.env)
+    planner = _planner(args.planner)
+    if planner in ("cem", "collocation"):
+        c = make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
+        return json.loads(json.dumps(dataclasses.asdict(c.cfg)))
+    if planner in BASELINES:
+        return {}
+    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, **planner_overrides(args))
+    return json.loads(json.dumps(dataclasses.asdict(cfg.planner)))
+
+
 def evaluate_from_args(args) -> dict:
     """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry)."""
     env_id = resolve_env(args.env)

@@ -141,8 +141,9 @@ class Cell:
             a += ["--n-iter", v.split("=")[1]]
         elif v.startswith("I="):
             i, h, k = (int(x.split("=")[1]) for x in v.split(","))
+            # the elite keeps Table 7's 10 % of the candidates
             a += ["--cem-iterations", str(i), "--cem-horizon", str(h),
-                  "--cem-candidates", str(k)]
+                  "--cem-candidates", str(k), "--cem-elite", str(max(k // 10, 1))]
         elif v and v not in MODEL_ABLATIONS:
             a += ["--ablation", v]
         return a
@@ -215,6 +216,9 @@ class GridStore:
         sha = bundle_sha(chunk.cell.model)
         if sha is not None and d.get("model_sha256") not in (None, sha):
             return None  # the model was retrained: stale
+        if d.get("planner_cfg") is not None and d["planner_cfg"] != expected_planner_cfg(
+                chunk.cell):
+            return None  # the planner's defaults changed since: stale
         return d
 
     def save(self, chunk: Chunk, result: dict) -> None:
@@ -229,6 +233,20 @@ class GridStore:
                 rows += d["cases"]
                 parts.append(d)
         return rows, parts
+
+
+_EXPECTED: dict[Cell, dict] = {}
+
+
+def expected_planner_cfg(cell: Cell) -> dict:
+    """What a chunk of ``cell`` would record as ``planner_cfg`` with today's defaults."""
+    key = dataclasses.replace(cell, seed=0)
+    if key not in _EXPECTED:
+        from elast_cli.main import build_parser
+        from elast_cli.planning import planner_cfg_from_args
+        args = build_parser().parse_args(Chunk(key, 0, 1).command.split()[1:])
+        _EXPECTED[key] = planner_cfg_from_args(args)
+    return _EXPECTED[key]
 
 
 def chunks_of(cell: Cell, cases: int, chunk: int) -> list[Chunk]:

@@ -176,7 +176,10 @@ class EnvDefaults:
 # solvable within that limit).
 PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     "BlockS": EnvDefaults(n_iter=10000, n_replan=50, n_max=100),
-    "BlockAsym": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
+    # BlockAsym: 10000, not the appendix's 5000 (docs/PLANNER.md): the route around the
+    # central block is as long as BlockS-hard's, and at 5000 no plan of 50 hard cases
+    # reached the goal (case 0: approximate, 5 latent units short; exact at 10000)
+    "BlockAsym": EnvDefaults(n_iter=10000, n_replan=25, n_max=100),
     "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
     "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),

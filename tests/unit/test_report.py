@@ -103,3 +103,19 @@ def test_report_dry_run_lists_the_work(tmp_path, monkeypatch, capsys):
     assert out["chunks_todo"] == 4 and out["datasets"] == ["BlockParam"]
     assert out["train"] == [str(tmp_path / "models" / "BlockParam")]
     assert out["baselines"] == [f"{tmp_path / 'models' / 'BlockParam'}:gcbc"]
+
+
+def test_a_chunk_planned_with_other_defaults_is_stale(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    store = GridStore(tmp_path / "grid")
+    cell = Cell("BlockAsym", "elast", "no_rewire", 0)
+    ch = chunks_of(cell, 2, 2)[0]
+    want = report.expected_planner_cfg(cell)
+    assert want["rewire"] is False and want["n_iter"] > 0
+    store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": want})
+    assert store.load(ch) is not None
+    store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": want | {"n_iter": 5}})
+    assert store.load(ch) is None
+    cem = Cell("BlockS-hard", "cem", "I=3,H=25,K=100", 0)
+    assert report.expected_planner_cfg(cem)["candidates"] == 100
+    assert report.expected_planner_cfg(cem)["elite"] == 10
