@@ -5,10 +5,10 @@ costs measured in the same run (so the figures compare on a shared machine).
                                                  [--keep DIR]
 
 Prints the env step time, the render times (numpy raster, pybullet tiny renderer; for the
-Metaworld tasks the MuJoCo renderer, and the step there includes one render), the reset time
-and the collection time of the appendix size (or ``--episodes``); ``--env all`` runs every env
-of ``DEFAULT_COLLECT``. The measured figures, with the load they were taken under, are in
-docs/ENVIRONMENTS.md.
+Metaworld and cable tasks the MuJoCo renderer, and the step there includes one render), the
+reset time and the collection time of the appendix size (or ``--episodes``); ``--env all``
+runs every env of ``DEFAULT_COLLECT`` (Cable and CableParam included). The measured figures,
+with the load they were taken under, are in docs/ENVIRONMENTS.md.
 """
 
 from __future__ import annotations

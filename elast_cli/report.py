@@ -459,11 +459,12 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "",
     ]
 
-    def table(title: str, names: list[tuple[str, str]], fmt) -> None:
-        lines.extend([f"## {title}", "", "| method | " + " | ".join(tasks) + " |",
-                      "|---|" + "---|" * len(tasks)])
+    def table(title: str, names: list[tuple[str, str]], fmt, cols=None) -> None:
+        cols = cols or tasks
+        lines.extend([f"## {title}", "", "| method | " + " | ".join(cols) + " |",
+                      "|---|" + "---|" * len(cols)])
         for name, label in names:
-            cells_txt = [fmt(agg.get((t, name))) if (t, name) in agg else "n/a" for t in tasks]
+            cells_txt = [fmt(agg.get((t, name))) if (t, name) in agg else "n/a" for t in cols]
             lines.append(f"| {label} | " + " | ".join(cells_txt) + " |")
         lines.append("")
 
@@ -472,11 +473,14 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
     table("Steps to success (mean over successful episodes and seeds)", mains,
           lambda e: _fmt_num(e, "steps", ".1f"))
     table("Planning time per query (s, median over queries; mean over seeds)", mains,
-          lambda e: _fmt_num(e, "time_median", ".3f"))
+          lambda e: _fmt_num(e, "time_median", ".3g"))
     abl = [("elast", "ELAST")] + [(f"elast[{a}]", t) for a, (_, t) in ABLATION_GRID.items()
                                   if any(n == f"elast[{a}]" for _, n in agg)]
-    table("Ablations of ELAST: success rate (%)", abl, lambda e: _fmt_success(e, n_seeds))
-    table("Ablations of ELAST: steps to success", abl, lambda e: _fmt_num(e, "steps", ".1f"))
+    abl_tasks = [t for t in tasks if any(t in ts for ts, _ in ABLATION_GRID.values())]
+    table("Ablations of ELAST: success rate (%)", abl, lambda e: _fmt_success(e, n_seeds),
+          abl_tasks)
+    table("Ablations of ELAST: steps to success", abl, lambda e: _fmt_num(e, "steps", ".1f"),
+          abl_tasks)
     sweep = ([("elast", f"ELAST n_iter={10000}")]
              + [(f"elast[n_iter={n}]", f"ELAST n_iter={n}") for n in ELAST_SWEEP]
              + [("cem", "CEM I=10,H=50,K=1000")]
@@ -488,7 +492,7 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         for name, label in sweep:
             e = agg[(SWEEP_TASK, name)]
             lines.append(f"| {label} | {_fmt_success(e, n_seeds)} | "
-                         f"{_fmt_num(e, 'time_mean', '.3f')} |")
+                         f"{_fmt_num(e, 'time_mean', '.3g')} |")
         lines.append("")
     if figures:
         lines += ["## Figures", ""]

@@ -21,7 +21,10 @@ and the end-effector's position):
 
 and three Metaworld v3 tasks (MuJoCo, ``envs.metaworld_tasks``; metaworld and mujoco are
 imported only when one is made): ``Button`` (``elast/Button-v0``), ``Drawer``
-(``elast/Drawer-v0``) and ``Hammer`` (``elast/Hammer-v0``), 75 steps each, 4-d actions.
+(``elast/Drawer-v0``) and ``Hammer`` (``elast/Hammer-v0``), 75 steps each, 4-d actions;
+and two cable tasks (MuJoCo's cable model, ``envs.cable``; mujoco imported only when one is
+made): ``Cable`` (``elast/Cable-v0``, 4 fixed posts) and ``CableParam``
+(``elast/CableParam-v0``, 2 posts at random x-y positions: 4 context floats), 50 steps each.
 
 Quick start::
 
@@ -90,8 +93,15 @@ METAWORLD_IDS: dict[str, str] = {
 }
 
 
+# by name only: importing envs must not import mujoco
+CABLE_IDS: dict[str, str] = {
+    "Cable": "elast/Cable-v0",
+    "CableParam": "elast/CableParam-v0",
+}
+
+
 def _all_ids() -> dict[str, str]:
-    return {**ENV_IDS, **ARM_IDS, **METAWORLD_IDS}
+    return {**ENV_IDS, **ARM_IDS, **METAWORLD_IDS, **CABLE_IDS}
 
 
 def _register() -> None:
@@ -105,6 +115,10 @@ def _register() -> None:
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=f"envs.metaworld_tasks:{short}Env",
                          max_episode_steps=75)  # appendix Table 6
+    for short, env_id in CABLE_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=f"envs.cable:{short}Env",
+                         max_episode_steps=50)  # appendix Table 6
 
 
 _register()
@@ -150,6 +164,7 @@ from envs.dataset import (  # noqa: E402
 
 __all__ = [
     "ARM_IDS",
+    "CABLE_IDS",
     "ENV_IDS",
     "METAWORLD_IDS",
     "BlockAsymEnv",

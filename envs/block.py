@@ -22,7 +22,6 @@ actions, never on what the env simulated before.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet as p
 
+from envs.base import ImageEnvMixin
 from envs.geometry import (
     ConfigGrid,
     OneWay,
@@ -131,7 +131,7 @@ def _key(context: np.ndarray | None) -> bytes | None:
     return None if context is None else np.asarray(context, dtype=np.float32).tobytes()
 
 
-class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
+class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     """Base class of the block environments; subclasses define the scene and the test cases.
 
     ``reset(seed=..., options=...)`` options: ``{"task": Task}`` starts that task;
@@ -158,17 +158,8 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def __init__(self, render_mode: str | None = None, cfg: BlockCfg | None = None,
                  **overrides: Any):
-        cfg = dataclasses.replace(cfg or self.cfg_class(), **overrides)
-        if cfg.max_steps is None:
-            cfg = dataclasses.replace(cfg, max_steps=self.default_max_steps)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
-        self.cfg = cfg
-        self.render_mode = render_mode
-        self.max_steps = int(cfg.max_steps)
-        S = cfg.image_size
-        self.observation_space = gym.spaces.Box(0, 255, (S, S, 3), np.uint8)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._configure(cfg or self.cfg_class(), overrides, render_mode, action_dim=2)
+        cfg = self.cfg
         self.state_names: tuple[str, ...] = self.position_names + self.context_names
         self._scenes: OrderedDict[bytes | None, _Scene] = OrderedDict()
         self._client = p.connect(p.DIRECT)
@@ -384,9 +375,7 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs.copy(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float32).reshape(-1)
-        if a.shape != (2,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be 2 finite numbers, got {action!r}")
+        a = self._check_action(action, 2)
         self._simulate(np.clip(a, -1.0, 1.0))
         self._elapsed += 1
         dist = float(np.linalg.norm(self._pos - self._goal))
@@ -395,11 +384,6 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
         self._obs = self.render_state(self._pos)
         return self._obs.copy(), -dist, terminated, truncated, self._info()
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array" and self._obs is not None:
-            return self._obs.copy()
-        return None
-
     def close(self) -> None:
         if getattr(self, "_client", -1) >= 0:
             try:
@@ -407,12 +391,6 @@ class BlockEnv(gym.Env[np.ndarray, np.ndarray]):
             except p.error:  # already gone
                 pass
             self._client = -1
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:
-            logger.debug("close() in __del__ failed", exc_info=True)
 
     def _info(self) -> dict[str, Any]:
         return {"state": self.state(), "success": self._reached(self._pos, self._goal),

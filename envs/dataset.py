@@ -11,14 +11,16 @@ A dataset is a directory::
     shard_00000.npz     up to ``shard_size`` (100) episodes each:
     shard_00001.npz       obs      (n, T+1, 64, 64, 3) uint8   image s_0 .. s_T
     ...                   actions  (n, T, A) float32           a_t in [-1, 1]^A (A: 2, Metaworld 4)
-                          states   (n, T+1, S) float32         true state (x, y[, context])
+                          states   (n, T+1, S) float32         true state (x, y[, context];
+                                                               context always last)
                           context_index (n,) int64             parameterised envs only
 
 ``meta.json`` holds ``format``, ``format_version``, ``env_id``, ``seed``, ``episodes``,
 ``horizon`` (T), ``shard_size``, ``per_context``, ``n_contexts``, ``n_shards``, ``action_low``,
-``action_high``, ``state_layout``, ``obs_shape``, ``policy``, ``env_cfg``, ``contexts`` (file
-and sha256), ``shards`` (file, episodes, sha256 of each complete shard), ``complete``,
-``created`` and ``updated`` (UTC, ISO 8601).
+``action_high``, ``state_layout``, ``context_dims`` (P, the context's share of the state's
+end; None if unparameterised; datasets without it have P = S - 2), ``obs_shape``,
+``policy``, ``env_cfg``, ``contexts`` (file and sha256), ``shards`` (file, episodes, sha256
+of each complete shard), ``complete``, ``created`` and ``updated`` (UTC, ISO 8601).
 
 Episode ``e`` uses context ``e // per_context``. Shard ``k`` draws everything (starts,
 actions, hold lengths) from ``np.random.default_rng([seed, 0, k])`` and the contexts come from
@@ -29,7 +31,8 @@ an uninterrupted one. Shards are written to ``*.tmp`` and renamed.
 Random policy: uniform actions in the bounds, each held for a uniform number of steps in
 ``[hold_min, hold_max]`` (1-6), from starts uniform over the free space (its main connected
 component). ``CollectCfg.policy = "env"`` hands each episode to the environment's
-``collect_episode(rng, T)`` instead (the Metaworld tasks, ``envs.metaworld_tasks``).
+``collect_episode(rng, T)`` instead (the Metaworld tasks, ``envs.metaworld_tasks``), or
+``collect_episode(rng, T, context)`` for parameterised envs (CableParam, ``envs.cable``).
 
 Command line (``envs/__main__.py``)::
 
@@ -105,6 +108,9 @@ DEFAULT_COLLECT: dict[str, CollectCfg] = {  # appendix Tables 4 and 5 (and D.7)
     "elast/Button-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
     "elast/Drawer-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
     "elast/Hammer-v0": CollectCfg(episodes=1000, horizon=50, policy="env"),
+    "elast/Cable-v0": CollectCfg(episodes=2000, horizon=25, policy="env"),
+    "elast/CableParam-v0": CollectCfg(episodes=450 * 40, horizon=20, per_context=40,
+                                      policy="env"),
 }
 
 
@@ -244,7 +250,8 @@ def _collect_shard(env: Any, rng: np.random.Generator, episodes: range, cfg: Col
         ci = e // cfg.per_context if contexts is not None else 0
         ctx = contexts[ci] if contexts is not None else None
         if cfg.policy == "env":
-            obs[i], actions[i], states[i] = env.collect_episode(rng, T)
+            obs[i], actions[i], states[i] = (env.collect_episode(rng, T) if ctx is None
+                                             else env.collect_episode(rng, T, ctx))
             ctx_index[i] = ci
             bar.update(1)
             continue
@@ -275,6 +282,7 @@ def _plan_meta(env: Any, env_id: str, cfg: CollectCfg, seed: int) -> dict[str, A
         "n_shards": math.ceil(cfg.episodes / cfg.shard_size),
         "action_low": env.action_space.low.tolist(), "action_high": env.action_space.high.tolist(),
         "state_layout": list(env.state_names), "obs_shape": list(env.observation_space.shape),
+        "context_dims": len(getattr(env, "context_names", ())) or None,
         "policy": ({"name": "held-uniform", "hold_min": cfg.hold_min, "hold_max": cfg.hold_max}
                    if cfg.policy == "held-uniform" else {"name": cfg.policy}),
         # through JSON, so tuples compare equal to the lists a resumed meta.json holds
@@ -292,7 +300,8 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
 
     Defaults follow appendix Tables 4/5 (``DEFAULT_COLLECT``): 1000 x 25 steps for BlockS
     and BlockAsym; 300 contexts x 20 x 25 for BlockParam; 1000 x 20 x 25 for BlockParam8;
-    300 x 20 x 25 for PlanarArm; 1000 x 50 for Reach.
+    300 x 20 x 25 for PlanarArm; 1000 x 50 for Reach and the Metaworld tasks; 2000 x 25 for
+    Cable; 450 contexts x 40 x 20 for CableParam.
     An existing directory with the same settings is resumed (verified shards are kept);
     different settings are refused unless ``overwrite``, which deletes the dataset's files.
     """
@@ -469,7 +478,8 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
             ctx_images, ctx_params = z["context_images"], z["context_params"]
         C = meta["n_contexts"]
         _check(ctx_images, (C, H, W, Ch), np.uint8, "context_images", cpath)
-        _check(ctx_params, (C, S - 2), np.float32, "context_params", cpath)
+        P = meta.get("context_dims") or S - 2  # older datasets: (x, y) then the context
+        _check(ctx_params, (C, P), np.float32, "context_params", cpath)
     parts: dict[str, list[np.ndarray]] = {"obs": [], "actions": [], "states": [],
                                           "context_index": []}
     for s in meta["shards"]:

@@ -4,6 +4,7 @@ a random-policy trajectory as the dataset records them.
 
     python -m envs.figures docs/img        # writes docs/img/env_<name>.png (blocks, arms)
     python -m envs.figures docs/img --metaworld   # Button, Drawer, Hammer: start, goal, data
+    python -m envs.figures docs/img --cable       # Cable, CableParam: case, solution, data
 """
 
 from __future__ import annotations
@@ -11,12 +12,13 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from envs import ARM_IDS, ENV_IDS, METAWORLD_IDS, make, resolve_env_id
+from envs import ARM_IDS, CABLE_IDS, ENV_IDS, METAWORLD_IDS, make, resolve_env_id
 from envs.controllers import rollout
-from envs.dataset import CollectCfg, _collect_shard
+from envs.dataset import DEFAULT_COLLECT, CollectCfg, _collect_shard
 
 logger = logging.getLogger(__name__)
 
@@ -68,14 +70,21 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
                 ax.set_xlabel(f"{path.steps} steps, {'ok' if path.success else 'failed'}",
                               fontsize=6, labelpad=1)
         fig.suptitle(f"{resolve_env_id(name)} ({task.difficulty} test case)", fontsize=8, y=0.98)
-        fig.tight_layout(pad=0.3, rect=(0, 0, 1, 0.92))
-        out.mkdir(parents=True, exist_ok=True)
-        dest = out / f"env_{name}.png"
-        fig.savefig(dest)
-        plt.close(fig)
-        return dest
+        return _save(fig, out, name)
     finally:
         env.close()
+
+
+def _save(fig: Any, out: Path, name: str) -> Path:
+    """Lay out ``fig`` under its suptitle, write it to ``out/env_<name>.png`` and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout(pad=0.3, rect=(0, 0, 1, 0.92))
+    out.mkdir(parents=True, exist_ok=True)
+    dest = out / f"env_{name}.png"
+    fig.savefig(dest)
+    plt.close(fig)
+    return dest
 
 
 def metaworld_figure(name: str, out: Path, seed: int = 0) -> Path:
@@ -107,12 +116,49 @@ def metaworld_figure(name: str, out: Path, seed: int = 0) -> Path:
             ax.set_yticks([])
         fig.suptitle(f"{resolve_env_id(name)}: a test case and a data episode (64x64)",
                      fontsize=8, y=0.98)
-        fig.tight_layout(pad=0.3, rect=(0, 0, 1, 0.92))
-        out.mkdir(parents=True, exist_ok=True)
-        dest = out / f"env_{name}.png"
-        fig.savefig(dest)
-        plt.close(fig)
-        return dest
+        return _save(fig, out, name)
+    finally:
+        env.close()
+
+
+def cable_figure(name: str, out: Path, seed: int = 0) -> Path:
+    """Write ``out/env_<name>.png`` for a cable task: a test case's start and goal (and
+    context) images, the retrace controller's path of the driven end, and frames of a data
+    episode in the same layout."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = make(name)
+    base = env.unwrapped
+    try:
+        task = base.sample_task(np.random.default_rng(seed))
+        ref = base.rollout(task, "retrace")
+        start, _ = env.reset(options={"task": task})
+        T = DEFAULT_COLLECT[resolve_env_id(name)].horizon
+        frames, _, _ = base.collect_episode(np.random.default_rng([seed, 2]), T, task.context)
+        panels = [(f"start ({task.start_config})", start),
+                  (f"goal ({task.goal_config})", task.goal_image)]
+        if task.context_image is not None:
+            panels.append(("context", task.context_image))
+        panels.append(("retrace path", start))
+        panels += [(f"data t={t}", frames[t]) for t in np.linspace(0, T, 4).round().astype(int)]
+        H = base.cfg.half_size
+        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
+        for ax, (title, img) in zip(axes, panels):
+            ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest")
+            ax.set_title(title, fontsize=6)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if title == "retrace path":
+                ax.plot(ref.ends[:, 0], ref.ends[:, 1], "-", color="tab:blue", lw=0.8)
+                ax.plot(*task.goal_nodes[-1], "*", color="tab:green", ms=6)
+                ax.set_xlabel(f"{ref.steps} steps, {'ok' if ref.success else 'failed'}",
+                              fontsize=6, labelpad=1)
+        fig.suptitle(f"{resolve_env_id(name)}: a test case, its reference solution, a data "
+                     f"episode (64x64)", fontsize=8, y=0.98)
+        return _save(fig, out, name)
     finally:
         env.close()
 
@@ -123,7 +169,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--metaworld", action="store_true",
                         help="only the Metaworld tasks (needs metaworld and mujoco)")
+    parser.add_argument("--cable", action="store_true",
+                        help="only the cable tasks (needs mujoco)")
     args = parser.parse_args(argv)
+    if args.cable:
+        for name in CABLE_IDS:
+            print(cable_figure(name, Path(args.out), args.seed))
+        return 0
     if args.metaworld:
         for name in METAWORLD_IDS:
             print(metaworld_figure(name, Path(args.out), args.seed))

@@ -44,6 +44,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from envs.base import ImageEnvMixin
 from envs.block import Task
 
 logger = logging.getLogger(__name__)
@@ -169,7 +170,7 @@ class MotionResult:
     """Per object: the fraction of transitions that move it by more than 1 mm."""
 
 
-class MetaworldEnv(gym.Env[np.ndarray, np.ndarray]):
+class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     """Base class of the Metaworld tasks; subclasses name the Metaworld env, its policy, the
     hand start box, the camera and the object coordinates of ``info["state"]``.
 
@@ -198,17 +199,9 @@ class MetaworldEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def __init__(self, render_mode: str | None = None, cfg: MetaworldCfg | None = None,
                  **overrides: Any):
-        cfg = dataclasses.replace(cfg or MetaworldCfg(), **overrides)
-        if cfg.max_steps is None:
-            cfg = dataclasses.replace(cfg, max_steps=self.default_max_steps)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
-        self.cfg = cfg
-        self.render_mode = render_mode
-        self.max_steps = int(cfg.max_steps)
+        self._configure(cfg or MetaworldCfg(), overrides, render_mode, action_dim=4)
+        cfg = self.cfg
         S = cfg.image_size
-        self.observation_space = gym.spaces.Box(0, 255, (S, S, 3), np.uint8)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.state_names: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper",
                                              *self.object_names)
         self._renderer = None
@@ -358,42 +351,19 @@ class MetaworldEnv(gym.Env[np.ndarray, np.ndarray]):
         if not (np.all(np.isfinite(hand)) and np.all(np.isfinite(objects))):
             raise ValueError(f"hand {hand!r} and objects {objects!r} must be finite")
         self._place(hand, objects)
-        self._goal_state = (np.full(len(self.state_names), np.nan, np.float32) if goal is None
-                            else np.asarray(goal, np.float32).copy())
-        self._elapsed = 0
-        self._obs = self.render_image()
-        return self._obs.copy(), self._info()
+        return self._start_episode(goal)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = np.asarray(action, dtype=np.float32).reshape(-1)
-        if a.shape != (4,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be 4 finite numbers, got {action!r}")
+        a = self._check_action(action, 4)
         self._sim_step(a)
-        self._elapsed += 1
-        info = self._info()
-        terminated = info["success"]
-        truncated = (not terminated) and self._elapsed >= self.max_steps
-        self._obs = self.render_image()
+        info, terminated, truncated = self._advance()
         return self._obs.copy(), float(terminated), terminated, truncated, info
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array" and self._obs is not None:
-            return self._obs.copy()
-        return None
-
     def close(self) -> None:
-        r, self._renderer = getattr(self, "_renderer", None), None
-        if r is not None:
-            r.close()
+        self._close_renderer()
         mw, self._mw = getattr(self, "_mw", None), None
         if mw is not None:
             mw.close()
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:
-            logger.debug("close() in __del__ failed", exc_info=True)
 
     def _info(self) -> dict[str, Any]:
         return {"state": self.state(), "success": self.is_success(),

@@ -1,0 +1,83 @@
+"""Shared plumbing of the image-observation environments (``BlockEnv``, ``CableEnv``,
+``MetaworldEnv``): configuration and spaces, action checking, ``render`` and ``__del__``."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+class ImageEnvMixin:
+    """Mixed in before ``gym.Env``; the env keeps its last observation in ``self._obs``."""
+
+    metadata: dict[str, Any]
+    state_names: tuple[str, ...]
+    default_max_steps: int
+
+    def _configure(self, cfg: Any, overrides: dict[str, Any], render_mode: str | None,
+                   action_dim: int) -> None:
+        """Apply ``overrides`` to ``cfg`` (a config dataclass), fill ``max_steps`` with
+        ``default_max_steps`` when None, check ``render_mode`` and set ``cfg``,
+        ``render_mode``, ``max_steps`` and the (S, S, 3) uint8 image / [-1, 1]^action_dim
+        spaces."""
+        cfg = dataclasses.replace(cfg, **overrides)
+        if cfg.max_steps is None:
+            cfg = dataclasses.replace(cfg, max_steps=self.default_max_steps)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
+        self.cfg = cfg
+        self.render_mode = render_mode
+        self.max_steps = int(cfg.max_steps)
+        S = cfg.image_size
+        self.observation_space = gym.spaces.Box(0, 255, (S, S, 3), np.uint8)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
+
+    @staticmethod
+    def _check_action(action: np.ndarray, dim: int) -> np.ndarray:
+        """``action`` as a flat float32 array of ``dim`` finite numbers, or ValueError."""
+        a = np.asarray(action, dtype=np.float32).reshape(-1)
+        if a.shape != (dim,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be {dim} finite numbers, got {action!r}")
+        return a
+
+    # -- for the MuJoCo envs, which define ``render_image`` and ``_info`` ------------------
+    def _start_episode(self, goal: np.ndarray | None) -> tuple[np.ndarray, dict[str, Any]]:
+        """End of ``reset``: set the goal state (NaN when None), zero the step count and
+        render the first observation: (obs, info)."""
+        self._goal_state = (np.full(len(self.state_names), np.nan, np.float32) if goal is None
+                            else np.asarray(goal, np.float32).copy())
+        self._elapsed = 0
+        self._obs = self.render_image()  # type: ignore[attr-defined]
+        return self._obs.copy(), self._info()  # type: ignore[attr-defined]
+
+    def _advance(self) -> tuple[dict[str, Any], bool, bool]:
+        """After a simulated ``step``: count it, read the info and render the observation:
+        (info, terminated, truncated)."""
+        self._elapsed += 1
+        info = self._info()  # type: ignore[attr-defined]
+        terminated = info["success"]
+        truncated = (not terminated) and self._elapsed >= self.max_steps
+        self._obs = self.render_image()  # type: ignore[attr-defined]
+        return info, terminated, truncated
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array" and self._obs is not None:
+            return self._obs.copy()
+        return None
+
+    def _close_renderer(self) -> None:
+        """Close and drop the MuJoCo offscreen renderer ``self._renderer``, if any."""
+        r, self._renderer = getattr(self, "_renderer", None), None
+        if r is not None:
+            r.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()  # type: ignore[attr-defined]
+        except Exception:
+            logging.getLogger(type(self).__module__).debug("close() in __del__ failed",
+                                                           exc_info=True)

@@ -1,0 +1,261 @@
+"""Cable and CableParam (MuJoCo cable model): gymnasium surface, physics that keeps the cable
+out of the posts and attached at both ends, determinism, images that show the state, test
+cases that a reference controller solves and a straight line does not, and small datasets."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+try:  # a broken mujoco raises OSError on import, not ImportError
+    import mujoco  # noqa: F401
+except (ImportError, OSError) as e:
+    pytest.skip(f"mujoco unavailable: {e}", allow_module_level=True)
+
+import envs
+from envs.cable import CableTask, homotopy_word, lay_curve
+from envs.dataset import DEFAULT_COLLECT
+
+pytestmark = pytest.mark.mujoco
+
+NAMES = list(envs.CABLE_IDS)
+STATE_DIMS = {"Cable": 40, "CableParam": 44}
+CABLE_RGB = np.array([242, 153, 25])  # rgba .95 .6 .1 under a flat headlight
+
+
+@pytest.fixture(scope="module")
+def made():
+    out = {n: envs.make(n) for n in NAMES}
+    yield out
+    for e in out.values():
+        e.close()
+
+
+@pytest.fixture(scope="module")
+def tasks(made):
+    """10 test cases per env (sampling runs the reference controller on each)."""
+    return {n: [made[n].unwrapped.sample_task(np.random.default_rng([30, k])) for k in range(10)]
+            for n in NAMES}
+
+
+def _pixel(xy: np.ndarray, half: float, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the pixels containing points (N, 2) of the table (row 0 on top)."""
+    col = np.floor((xy[:, 0] + half) / (2 * half) * size).astype(int)
+    row = np.floor((half - xy[:, 1]) / (2 * half) * size).astype(int)
+    return row, col
+
+
+# -- the gymnasium surface -------------------------------------------------------------------
+def test_registered_lazily_with_appendix_sizes():
+    for short, env_id in envs.CABLE_IDS.items():
+        assert env_id in gym.registry and gym.registry[env_id].max_episode_steps == 50  # Table 6
+        assert envs.resolve_env_id(short.lower()) == env_id
+        assert envs.short_name(env_id) == short
+    cable, param = DEFAULT_COLLECT["elast/Cable-v0"], DEFAULT_COLLECT["elast/CableParam-v0"]
+    assert (cable.episodes, cable.per_context, cable.horizon) == (2000, None, 25)  # Table 4
+    assert (param.episodes, param.per_context, param.horizon) == (450 * 40, 40, 20)  # Table 5
+    code = "import sys, envs; sys.exit('mujoco' in sys.modules)"
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_missing_mujoco_says_what_to_install():
+    code = ("import sys; sys.modules['mujoco'] = None\n"
+            "import envs\n"
+            "try:\n    envs.make('Cable')\n"
+            "except ImportError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    assert "pip install 'mujoco" in out
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_check_env(made, name):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(made[name].unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_spaces_state_and_images(made, tasks, name):
+    env = made[name]
+    u = env.unwrapped
+    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+    assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
+    assert u.max_steps == 50 and env.spec.max_episode_steps == 50
+    task = tasks[name][0]
+    assert isinstance(task, CableTask) and task.start.shape == (STATE_DIMS[name],)
+    assert len(u.state_names) == STATE_DIMS[name]
+    obs, info = env.reset(options={"task": task})
+    assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8
+    np.testing.assert_array_equal(info["state"], task.start)
+    np.testing.assert_allclose(info["state"][:40].reshape(20, 2), u.segment_centres(), atol=1e-6)
+    assert info["success"] is False and info["distance"] > u.cfg.goal_tol
+    nodes = u.nodes()
+    np.testing.assert_allclose(nodes[0], u.cfg.anchor, atol=2e-3)  # anchor first
+    np.testing.assert_allclose(nodes[-1], u.end_position, atol=1e-9)  # driven end last
+    # the cable is drawn where it is: every segment centre's pixel is cable-coloured (or the
+    # red end's, or where the cable lies over the anchor's grey socket)
+    row, col = _pixel(u.segment_centres(), u.cfg.half_size, 64)
+    cable_like = np.abs(obs[row, col].astype(int) - CABLE_RGB).max(axis=1) < 40
+    assert cable_like.mean() >= 0.9
+    # the goal image is the goal state's rendering
+    np.testing.assert_array_equal(u.render_sim_state(task.goal_sim_state), task.goal_image)
+    if name == "CableParam":
+        np.testing.assert_array_equal(info["state"][40:], task.context)
+        assert task.context.shape == (4,) and task.context_image.shape == (64, 64, 3)
+        # the context image shows the posts and no cable
+        ctx = task.context_image.astype(int)
+        assert (np.abs(ctx - CABLE_RGB).max(axis=2) < 40).sum() == 0
+        row, col = _pixel(task.context.reshape(2, 2).astype(np.float64), u.cfg.half_size, 64)
+        assert (ctx[row, col].sum(axis=1) < 300).all()  # dark blue post centres
+    else:
+        assert task.context is None and task.context_image is None
+    with pytest.raises(ValueError, match="finite"):
+        u.step(np.array([np.nan, 0], np.float32))
+    with pytest.raises(ValueError, match="difficulty"):
+        u.sample_task(np.random.default_rng(0), "easy")
+
+
+def test_free_motion_follows_the_command(made):
+    """Away from the posts the end moves as commanded once it is going (the first step from
+    rest lags: the force-limited end drags the cable)."""
+    u = made["Cable"].unwrapped
+    u.reset(options={"config": "between_up"})
+    steps = []
+    for _ in range(3):
+        e = u.end_position
+        u.step(np.array([1.0, 0.0], np.float32))
+        steps.append(u.end_position - e)
+    d = np.array(steps)
+    assert 0.6 * u.cfg.max_step < d[0, 0] < u.cfg.max_step
+    np.testing.assert_allclose(d[1:, 0], u.cfg.max_step, rtol=0.05)
+    assert np.abs(d[:, 1]).max() < 0.002
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_same_task_same_images(name):
+    a, b = envs.make(name), envs.make(name)
+    try:
+        ta = a.unwrapped.sample_task(np.random.default_rng(11))
+        tb = b.unwrapped.sample_task(np.random.default_rng(11))
+        for field in ("start", "goal", "goal_image", "start_sim_state", "goal_sim_state"):
+            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
+        assert (ta.start_config, ta.goal_config) == (tb.start_config, tb.goal_config)
+        actions = np.random.default_rng(2).uniform(-1, 1, (12, 2)).astype(np.float32)
+        oa, _ = a.reset(options={"task": ta})
+        ob, _ = b.reset(options={"task": ta})
+        np.testing.assert_array_equal(oa, ob)
+        for act in actions:
+            oa, _, _, _, ia = a.step(act)
+            ob, _, _, _, ib = b.step(act)
+            np.testing.assert_array_equal(oa, ob)
+            np.testing.assert_array_equal(ia["state"], ib["state"])
+        a.unwrapped.sample_task(np.random.default_rng(5))  # history must not leak in
+        a.reset(options={"task": ta})
+        again = [a.step(act)[0] for act in actions]
+        np.testing.assert_array_equal(again[-1], oa)
+    finally:
+        a.close()
+        b.close()
+
+
+# -- physics ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("name,steps", [("Cable", 2000), ("CableParam", 1000)])
+def test_cable_stays_out_of_posts_and_attached(name, steps):
+    """Held random actions (the data policy) from the predefined configurations, measured at
+    every substep: the drawn cable never reaches 2 mm into a post (it would have to reach
+    27 mm to pass one), both ends stay where they belong, the cable stays in the plane and
+    in the image."""
+    env = envs.make(name)
+    try:
+        r = env.unwrapped.physics_check(steps=steps, seed=3)
+    finally:
+        env.close()
+    assert r.penetration < 0.002 and r.end_penetration < 0.002
+    assert r.attachment_error < 1e-9  # the cable hangs on the driven body's own joint
+    assert r.anchor_error < 0.002
+    assert r.out_of_plane < 1e-4
+    assert r.outside < 0.0
+
+
+# -- test cases ------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", NAMES)
+def test_cases_are_solved_by_replaying_the_reference(made, tasks, name):
+    """The retrace controller's actions, replayed through the gymnasium API, terminate with
+    success at the step sample_task recorded, within Table 6's limit."""
+    env = made[name]
+    u = env.unwrapped
+    for task in tasks[name][:4]:
+        ref = u.rollout(task, "retrace")
+        assert ref.success and ref.steps == task.reference_steps <= 50
+        env.reset(options={"task": task})
+        for t, a in enumerate(ref.actions):
+            _, reward, term, trunc, info = env.step(a)
+            assert term == (t == ref.steps - 1) and not trunc
+        assert info["success"] and -reward <= u.cfg.goal_tol
+    assert all(t.reference_steps <= 50 for t in tasks[name])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_straight_line_fails_on_most_cases(made, tasks, name):
+    u = made[name].unwrapped
+    straight = [u.rollout(t, "straight").success for t in tasks[name]]
+    assert np.mean(straight) <= 0.2
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_case_geometry(made, tasks, name):
+    u = made[name].unwrapped
+    for t in tasks[name]:
+        assert t.start_config != t.goal_config
+        assert u.distance(t.start, t.goal) >= u.MIN_CASE_DISTANCE
+        ends = np.linalg.norm(t.start_nodes[-1] - t.goal_nodes[-1])
+        if name == "CableParam":
+            assert ends >= 0.075  # appendix B
+            posts = t.context.reshape(2, 2).astype(np.float64)
+            assert posts[0, 1] > 0 > posts[1, 1]
+            assert homotopy_word(np.vstack([t.start_nodes, t.goal_nodes[-1:]]), posts) != \
+                homotopy_word(t.goal_nodes, posts)
+
+
+def test_homotopy_word_and_lay_curve():
+    posts = np.array([[0.0, 0.0]])
+    above, below = np.array([[-1, 1], [1, 1]]), np.array([[-1, -1], [1, -1]])
+    assert homotopy_word(above, posts) == (1,) and homotopy_word(below, posts) == ()
+    loop = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]])
+    assert homotopy_word(loop, posts) == (1, 1)  # once round, then over again
+    back = np.array([[-1, 1], [1, 1], [-1, 1]])
+    assert homotopy_word(back, posts) == ()  # there and back cancels
+    nodes = lay_curve(np.array([[0.0, 0.0], [0.1, 0.1], [0.2, 0.0]]), 0.4, 20)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(nodes, axis=0), axis=1), 0.02, atol=1e-9)
+    np.testing.assert_array_equal(nodes[0], [0.0, 0.0])
+
+
+# -- data ------------------------------------------------------------------------------------
+def test_small_datasets(tmp_path):
+    r = envs.collect("CableParam", tmp_path / "p", episodes=4, per_context=2, progress=False)
+    assert r.n_contexts == 2
+    d = envs.load_dataset(tmp_path / "p", "CableParam")
+    assert d.obs.shape == (4, 21, 64, 64, 3) and d.actions.shape == (4, 20, 2)
+    assert d.states.shape == (4, 21, 44) and d.context_params.shape == (2, 4)
+    assert d.meta["context_dims"] == 4 and d.meta["policy"] == {"name": "env"}
+    np.testing.assert_array_equal(d.states[:, :, 40:],
+                                  np.repeat(d.context_params[d.context_index][:, None], 21, 1))
+    assert np.abs(d.actions).max() <= 1.0
+    env = envs.make("CableParam")
+    try:
+        u = env.unwrapped
+        np.testing.assert_array_equal(d.context_images[1], u.context_image(d.context_params[1]))
+    finally:
+        env.close()
+    moved = np.linalg.norm(d.states[:, -1, :40] - d.states[:, 0, :40], axis=-1)
+    assert (moved > 0.01).all()  # the random actions move the cable
+    envs.collect("Cable", tmp_path / "c", episodes=2, progress=False)
+    c = envs.load_dataset(tmp_path / "c", "Cable")
+    assert c.states.shape == (2, 26, 40) and c.context_params is None
+    envs.collect("Cable", tmp_path / "c2", episodes=2, progress=False)
+    np.testing.assert_array_equal(c.obs, envs.load_dataset(tmp_path / "c2").obs)
