@@ -8,7 +8,8 @@ def test_table3_defaults():
     assert (cfg.p_uniform, cfg.p_sparse, cfg.p_goal) == (0.2, 0.78, 0.02)
     assert (cfg.r_neigh_scale, cfg.r_discard_scale) == (1.5, 0.5)
     expect = {"BlockS": (10000, 50), "Drawer": (10000, 50), "Button": (7500, 50),
-              "Reach": (7500, 25), "Hammer": (500, 3), "BlockAsym": (5000, 25),
+              # BlockAsym: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
+              "Reach": (7500, 25), "Hammer": (500, 3), "BlockAsym": (10000, 25),
               "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
               "Cable": (5000, 25), "CableParam": (5000, 25)}
     assert set(PLANNER_DEFAULTS) == set(expect)
@@ -17,6 +18,7 @@ def test_table3_defaults():
         assert (d.n_iter, d.n_replan) == (n_iter, n_replan)
     assert ElastCfg.for_env("Hammer", seed=3).n_iter == 500
     assert env_defaults("Reach").n_max == 150
+    assert env_defaults("BlockParam8").n_max == 100  # its env's limit (docs/PLANNER.md)
 
 
 def test_unknown_env_lists_the_known_ones():
