@@ -595,6 +595,24 @@ def make_report_figures(store: GridStore, img_dir: Path, *, cases: int = 100,
                 progress(f"figure {p}")
     finally:
         env.close()
+    # D.10 on the other tasks: failed ELAST episodes (no plan overlay: the reference latents
+    # would have to be encoded in each case's own context)
+    for task_name in ("BlockAsym", "BlockParam", "BlockParam8"):
+        cell = Cell(task_name, "elast", "", 0)
+        picked = _pick_cases(store, cell, cases, chunk, False, 3)
+        if not picked or not bundle_sha(cell.model):
+            continue
+        args = build_parser().parse_args(Chunk(cell, 0, 1).command.split()[1:])
+        eps = replay_cases(args, picked)
+        env = envs.make(cell.env)
+        try:
+            p = rf.paths_figure(img_dir / f"paths_{task_name}_failed.png", env,
+                                load_bundle(cell.model), eps,
+                                title=f"ELAST on {task_name}: failed episodes (cases {picked})")
+        finally:
+            env.close()
+        figs[f"Failed ELAST episodes on {task_name} (D.10)"] = rel(p)
+        progress(f"figure {p}")
     # D.5: trees for several p_sparse, on BlockAsym as in Fig. 18 (BlockS-hard otherwise)
     for name, diff in (("BlockAsym", None), ("BlockS", "hard")):
         if not bundle_sha(model_dir(name)):
