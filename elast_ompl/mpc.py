@@ -162,6 +162,41 @@ def _encode(model: LatentModel, image: np.ndarray, name: str) -> np.ndarray:
     return z[0]
 
 
+class _Trajectory:
+    """What an episode records, and the one environment step shared by every executor
+    (ELAST's here, the baselines' in ``elast_ompl.baselines``)."""
+
+    def __init__(self, model: LatentModel, obs: np.ndarray, keep_observations: bool):
+        self.model, self.keep = model, keep_observations
+        self.observations = [obs] if keep_observations else []
+        self.latents = [_encode(model, obs, "observation")]
+        self.actions: list[np.ndarray] = []
+        self.infos: list[dict] = []
+
+    def step(self, env, a: np.ndarray, res: EpisodeResult) -> tuple[np.ndarray, str]:
+        """Apply ``a``; returns the observation and the end reason ("" while running)."""
+        obs, _, terminated, truncated, info = env.step(a)
+        res.steps += 1
+        self.actions.append(a)
+        self.infos.append(info)
+        self.latents.append(_encode(self.model, obs, "observation"))
+        if self.keep:
+            self.observations.append(obs)
+        if info.get("success", False):
+            return obs, "success"
+        return obs, "terminated" if terminated else "truncated" if truncated else ""
+
+    def finish(self, res: EpisodeResult, end_reason: str, action_dim: int) -> EpisodeResult:
+        res.success = end_reason == "success"
+        res.end_reason = end_reason
+        res.actions = np.asarray(self.actions, np.float32).reshape(len(self.actions), action_dim)
+        res.latents = np.asarray(self.latents, np.float32)
+        res.observations, res.infos = self.observations, self.infos
+        log.info("episode with %s: %s after %d steps, %d plans (%.3f s planning)",
+                 res.planner, end_reason, res.steps, len(res.plans), res.total_planning_time)
+        return res
+
+
 def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = MPCCfg(),
                 planner: str = "elast", context_image: np.ndarray | None = None, *,
                 initial_observation: np.ndarray | None = None,
@@ -201,8 +236,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         obs, info = initial_observation, {}
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=planner.lower())
-    observations = [obs] if cfg.keep_observations else []
-    latents, actions, infos = [_encode(model, obs, "observation")], [], []
+    traj = _Trajectory(model, obs, cfg.keep_observations)
     path: np.ndarray | None = None
     idx = 0  # waypoint the system is at on the current path
     since_plan = 0
@@ -213,7 +247,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         if res.steps >= cfg.n_max:
             end_reason = "n_max"
             break
-        z_now = latents[-1]
+        z_now = traj.latents[-1]
         if path is not None:
             # re-localise: the closest waypoint from idx up to lookahead ahead
             hi_i = min(idx + cfg.lookahead, len(path) - 1)
@@ -243,29 +277,9 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         else:
             on_target = on_target + 1 if target == last_target else 1
         last_target = target
-        a = np.clip(a, low, high)
-        obs, _, terminated, truncated, info = env.step(a)
-        res.steps += 1
+        obs, end_reason = traj.step(env, np.clip(a, low, high), res)
         since_plan += 1
-        actions.append(a)
-        infos.append(info)
-        latents.append(_encode(model, obs, "observation"))
-        if cfg.keep_observations:
-            observations.append(obs)
-        if info.get("success", False):
-            end_reason = "success"
-        elif terminated:
-            end_reason = "terminated"
-        elif truncated:
-            end_reason = "truncated"
-    res.success = end_reason == "success"
-    res.end_reason = end_reason
-    res.actions = np.asarray(actions, np.float32).reshape(len(actions), low.shape[0])
-    res.latents = np.asarray(latents, np.float32)
-    res.observations, res.infos = observations, infos
-    log.info("episode with %s: %s after %d steps, %d plans (%.3f s planning)", res.planner,
-             end_reason, res.steps, len(res.plans), res.total_planning_time)
-    return res
+    return traj.finish(res, end_reason, low.shape[0])
 
 
 def _choose_target(model: LatentModel, checker: TransitionChecker, z_now: np.ndarray,

@@ -14,7 +14,6 @@ Two kinds (appendix C):
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -23,14 +22,12 @@ import numpy as np
 
 from elast_ompl.baselines.cem import CEMCfg, cem_plan
 from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan
-from elast_ompl.mpc import EpisodeResult, MPCCfg, _encode, check_image
+from elast_ompl.mpc import EpisodeResult, MPCCfg, _encode, _Trajectory, check_image
 from elast_ompl.planner.result import PlanResult
 from elast_ompl.protocols import LatentModel
 
 __all__ = ["CEMController", "CollocationController", "GoalPolicy", "GoalPolicyController",
            "run_baseline_episode"]
-
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -134,8 +131,7 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
         obs, info = initial_observation, {}
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=controller.name)
-    observations = [obs] if cfg.keep_observations else []
-    latents, actions, infos = [_encode(model, obs, "observation")], [], []
+    traj = _Trajectory(model, obs, cfg.keep_observations)
     planning = hasattr(controller, "plan")
     plan, pos = None, 0
     end_reason = "success" if res.success else ""
@@ -145,7 +141,7 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
             break
         if planning:
             if plan is None or pos >= min(controller.n_replan, len(plan.actions)):
-                plan = controller.plan(model, latents[-1], z_goal, len(res.plans), pos)
+                plan = controller.plan(model, traj.latents[-1], z_goal, len(res.plans), pos)
                 res.plans.append(plan)
                 res.plan_steps.append(res.steps)
                 res.planning_times.append(plan.time_s)
@@ -156,30 +152,10 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
             pos += 1
         else:
             t0 = time.perf_counter()
-            a = controller.act(model, latents[-1], z_goal, obs, goal_image, context_image)
+            a = controller.act(model, traj.latents[-1], z_goal, obs, goal_image, context_image)
             res.planning_times.append(time.perf_counter() - t0)
         a = np.asarray(a, np.float32)
         if not np.isfinite(a).all():
             raise FloatingPointError(f"{controller.name} produced a NaN/inf action")
-        a = np.clip(a, low, high)
-        obs, _, terminated, truncated, info = env.step(a)
-        res.steps += 1
-        actions.append(a)
-        infos.append(info)
-        latents.append(_encode(model, obs, "observation"))
-        if cfg.keep_observations:
-            observations.append(obs)
-        if info.get("success", False):
-            end_reason = "success"
-        elif terminated:
-            end_reason = "terminated"
-        elif truncated:
-            end_reason = "truncated"
-    res.success = end_reason == "success"
-    res.end_reason = end_reason
-    res.actions = np.asarray(actions, np.float32).reshape(len(actions), low.shape[0])
-    res.latents = np.asarray(latents, np.float32)
-    res.observations, res.infos = observations, infos
-    log.info("episode with %s: %s after %d steps, %d plans", res.planner, end_reason,
-             res.steps, len(res.plans))
-    return res
+        obs, end_reason = traj.step(env, np.clip(a, low, high), res)
+    return traj.finish(res, end_reason, low.shape[0])

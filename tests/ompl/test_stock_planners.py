@@ -11,7 +11,10 @@ from elast_ompl.problem import PLANNER_NAMES, build_problem, make_planner, plan_
 
 @pytest.mark.parametrize("name", ["rrt", "est", "kpiece1"])
 def test_stock_planner_goes_around_the_wall(fake, query, name):
-    res = plan_with(name, fake, *query, ElastCfg(n_iter=20000), time_limit=10.0)
+    # OMPL's own RNG is unseeded: KPIECE1 missed the goal within 20000 propagations in
+    # about 1 run of 5; a larger budget (it stops at the first exact solution) keeps the
+    # assertion without the flake
+    res = plan_with(name, fake, *query, ElastCfg(n_iter=60000), time_limit=10.0)
     assert res.exact, res.summary()
     assert res.planner == name and res.n_iter_done > 0 and res.n_nodes > 1
     assert fake.wall_crossings(res.latents) == 0
