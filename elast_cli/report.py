@@ -375,8 +375,11 @@ def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: in
         summary["interrupted"] = True
     finally:
         signal.signal(signal.SIGTERM, old)
-        for ref in pending:
-            ray.cancel(ref, force=True)
+        if pending:
+            # no ray.cancel: Ray 2.61 can abort when a task's reply races a cancel.
+            # Disconnecting stops them: tasks whose owner (this driver) is gone are killed,
+            # and a local instance shuts down with it
+            ray.shutdown()
     summary |= {"chunks_done": done, "failed": failed}
     return summary
 
