@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
 pytest.importorskip("pybullet")
+
+from env_checks import (
+    assert_image_spaces,
+    assert_registered,
+    assert_reproducible,
+    check_env_passes,
+)
 
 import envs
 from envs.block import BLOCK_RGB
@@ -31,13 +37,12 @@ def env(name):
 
 
 def test_registered_ids_and_resolution():
+    assert_registered(envs.ENV_IDS, STEP_LIMITS)
     for short, env_id in envs.ENV_IDS.items():
-        assert env_id in gym.registry
         assert envs.resolve_env_id(short) == env_id
         assert envs.resolve_env_id(short.upper()) == env_id
         assert envs.resolve_env_id(env_id) == env_id
         assert envs.resolve_env_id(env_id.split("/")[1]) == env_id
-        assert envs.short_name(env_id) == short
     with pytest.raises(ValueError, match="known: BlockS .*BlockAsym.*BlockParam.*BlockParam8"):
         envs.resolve_env_id("BlockZ")
 
@@ -56,22 +61,12 @@ def test_make_passes_overrides_and_keeps_time_limit():
 
 
 def test_check_env(env):
-    from gymnasium.utils.env_checker import check_env
-
-    check_env(env.unwrapped, skip_render_check=True)
+    check_env_passes(env)
 
 
 def test_spaces_info_and_limits(env, name):
     u = env.unwrapped
-    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-    assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
-    assert u.max_steps == STEP_LIMITS[name]
-    obs, info = env.reset(seed=1)
-    assert obs.dtype == np.uint8 and obs.shape == (64, 64, 3)
-    assert info["state"].dtype == np.float32
-    assert info["state"].shape == (2 + CONTEXT_DIMS[name],)
-    assert len(u.state_names) == info["state"].shape[0]
-    assert isinstance(info["success"], bool)
+    _, info = assert_image_spaces(env, 2, STEP_LIMITS[name], 2 + CONTEXT_DIMS[name])
     if CONTEXT_DIMS[name]:
         np.testing.assert_array_equal(info["state"][2:], u.context)
 
@@ -107,35 +102,7 @@ def test_task_fields_and_images(env, name):
 
 
 def test_same_seed_same_task_same_images(name):
-    a, b = envs.make(name), envs.make(name)
-    try:
-        ta = a.unwrapped.sample_task(np.random.default_rng(11))
-        tb = b.unwrapped.sample_task(np.random.default_rng(11))
-        for field in ("start", "goal", "goal_image"):
-            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
-        if ta.context is not None:
-            np.testing.assert_array_equal(ta.context, tb.context)
-            np.testing.assert_array_equal(ta.context_image, tb.context_image)
-        oa, _ = a.reset(seed=5)
-        ob, _ = b.reset(seed=5)
-        np.testing.assert_array_equal(oa, ob)
-        actions = np.random.default_rng(2).uniform(-1, 1, (40, 2)).astype(np.float32)
-        for act in actions:
-            oa, ra, _, _, ia = a.step(act)
-            ob, rb, _, _, ib = b.step(act)
-            np.testing.assert_array_equal(oa, ob)
-            np.testing.assert_array_equal(ia["state"], ib["state"])
-            assert ra == rb
-        # history does not leak into a new episode: the same task replays bitwise
-        for env in (a, b):
-            env.reset(seed=0, options={"task": ta})
-        first = [a.step(act)[4]["state"] for act in actions[:10]]
-        a.reset(seed=0, options={"task": ta})
-        again = [a.step(act)[4]["state"] for act in actions[:10]]
-        np.testing.assert_array_equal(np.stack(first), np.stack(again))
-    finally:
-        a.close()
-        b.close()
+    assert_reproducible(name, ("start", "goal", "goal_image", "context", "context_image"), 40)
 
 
 def test_success_terminates_and_truncation(env, name):

@@ -11,6 +11,14 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from env_checks import (
+    assert_image_spaces,
+    assert_registered,
+    assert_reproducible,
+    check_env_passes,
+    made_fixture,
+)
+
 import envs
 from envs.arm import LINK1_RGB, LINK2_RGB, arm_clearance
 from envs.controllers import rollout, straight_line_action
@@ -25,12 +33,7 @@ STEP_LIMITS = {"PlanarArm": 75, "Reach": 150}
 PENETRATION_TOL = {"PlanarArm": 0.02, "Reach": 0.002}  # about two substeps of motion
 
 
-@pytest.fixture(scope="module")
-def made():
-    out = {n: envs.make(n) for n in NAMES}
-    yield out
-    for e in out.values():
-        e.close()
+made = made_fixture(NAMES)
 
 
 def _straight_success(env: gym.Env, task: envs.Task, patience: int = 5) -> bool:
@@ -52,38 +55,23 @@ def _straight_success(env: gym.Env, task: envs.Task, patience: int = 5) -> bool:
 
 # -- the gymnasium surface -------------------------------------------------------------------
 def test_registered_with_appendix_sizes():
-    for name, env_id in (("PlanarArm", "elast/PlanarArm-v0"), ("Reach", "elast/Reach-v0")):
-        assert envs.ARM_IDS[name] == env_id and env_id in gym.registry
-        assert envs.resolve_env_id(name.lower()) == env_id
-        assert envs.short_name(env_id) == name
-        assert gym.registry[env_id].max_episode_steps == STEP_LIMITS[name]  # Table 6
+    assert envs.ARM_IDS == {"PlanarArm": "elast/PlanarArm-v0", "Reach": "elast/Reach-v0"}
+    assert_registered(envs.ARM_IDS, STEP_LIMITS)  # Table 6
     arm, reach = DEFAULT_COLLECT["elast/PlanarArm-v0"], DEFAULT_COLLECT["elast/Reach-v0"]
     assert (arm.episodes, arm.per_context, arm.horizon) == (300 * 20, 20, 25)  # Table 5
     assert (reach.episodes, reach.per_context, reach.horizon) == (1000, None, 50)  # Table 4
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_check_env(name):
-    from gymnasium.utils.env_checker import check_env
-
-    env = envs.make(name)
-    try:
-        check_env(env.unwrapped, skip_render_check=True)
-    finally:
-        env.close()
+def test_check_env(made, name):
+    check_env_passes(made[name])
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_spaces_info_and_limits(made, name):
     env = made[name]
     u = env.unwrapped
-    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-    assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
-    assert u.max_steps == STEP_LIMITS[name]
-    obs, info = env.reset(seed=1)
-    assert obs.dtype == np.uint8 and obs.shape == (64, 64, 3)
-    assert info["state"].dtype == np.float32 and info["state"].shape == (STATE_DIMS[name],)
-    assert len(u.state_names) == STATE_DIMS[name] and isinstance(info["success"], bool)
+    _, info = assert_image_spaces(env, 2, STEP_LIMITS[name], STATE_DIMS[name])
     if name == "PlanarArm":
         assert u.state_names[:2] == ("q1", "q2")
         np.testing.assert_array_equal(info["state"][2:], u.context)
@@ -117,31 +105,7 @@ def test_task_fields_and_images(made, name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_seed_same_task_same_images(name):
-    a, b = envs.make(name), envs.make(name)
-    try:
-        ta = a.unwrapped.sample_task(np.random.default_rng(11))
-        tb = b.unwrapped.sample_task(np.random.default_rng(11))
-        for field in ("start", "goal", "goal_image", "context", "context_image"):
-            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
-        oa, _ = a.reset(seed=5)
-        ob, _ = b.reset(seed=5)
-        np.testing.assert_array_equal(oa, ob)
-        actions = np.random.default_rng(2).uniform(-1, 1, (30, 2)).astype(np.float32)
-        for act in actions:
-            oa, ra, _, _, ia = a.step(act)
-            ob, rb, _, _, ib = b.step(act)
-            np.testing.assert_array_equal(oa, ob)
-            np.testing.assert_array_equal(ia["state"], ib["state"])
-            assert ra == rb
-        # history does not leak into a new episode: the same task replays bitwise
-        a.reset(seed=0, options={"task": ta})
-        first = [a.step(act)[4]["state"] for act in actions[:10]]
-        a.reset(seed=0, options={"task": ta})
-        again = [a.step(act)[4]["state"] for act in actions[:10]]
-        np.testing.assert_array_equal(np.stack(first), np.stack(again))
-    finally:
-        a.close()
-        b.close()
+    assert_reproducible(name, ("start", "goal", "goal_image", "context", "context_image"), 30)
 
 
 @pytest.mark.parametrize("name", NAMES)

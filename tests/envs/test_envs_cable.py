@@ -4,21 +4,23 @@ cases that a reference controller solves and a straight line does not, and small
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
-import gymnasium as gym
 import numpy as np
 import pytest
+from env_checks import (
+    assert_image_spaces,
+    assert_missing_module_says_install,
+    assert_registered,
+    assert_reproducible,
+    check_env_passes,
+    made_fixture,
+    require,
+)
 
-try:  # a broken mujoco raises OSError on import, not ImportError
-    import mujoco  # noqa: F401
-except (ImportError, OSError) as e:
-    pytest.skip(f"mujoco unavailable: {e}", allow_module_level=True)
+require("mujoco")
 
-import envs
-from envs.cable import CableTask, homotopy_word, lay_curve
-from envs.dataset import DEFAULT_COLLECT
+import envs  # noqa: E402
+from envs.cable import CableTask, homotopy_word, lay_curve  # noqa: E402
+from envs.dataset import DEFAULT_COLLECT  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
 
@@ -27,12 +29,7 @@ STATE_DIMS = {"Cable": 40, "CableParam": 44}
 CABLE_RGB = np.array([242, 153, 25])  # rgba .95 .6 .1 under a flat headlight
 
 
-@pytest.fixture(scope="module")
-def made():
-    out = {n: envs.make(n) for n in NAMES}
-    yield out
-    for e in out.values():
-        e.close()
+made = made_fixture(NAMES)
 
 
 @pytest.fixture(scope="module")
@@ -51,44 +48,28 @@ def _pixel(xy: np.ndarray, half: float, size: int) -> tuple[np.ndarray, np.ndarr
 
 # -- the gymnasium surface -------------------------------------------------------------------
 def test_registered_lazily_with_appendix_sizes():
-    for short, env_id in envs.CABLE_IDS.items():
-        assert env_id in gym.registry and gym.registry[env_id].max_episode_steps == 50  # Table 6
-        assert envs.resolve_env_id(short.lower()) == env_id
-        assert envs.short_name(env_id) == short
+    assert_registered(envs.CABLE_IDS, {n: 50 for n in NAMES}, ("mujoco",))  # Table 6
     cable, param = DEFAULT_COLLECT["elast/Cable-v0"], DEFAULT_COLLECT["elast/CableParam-v0"]
     assert (cable.episodes, cable.per_context, cable.horizon) == (2000, None, 25)  # Table 4
     assert (param.episodes, param.per_context, param.horizon) == (450 * 40, 40, 20)  # Table 5
-    code = "import sys, envs; sys.exit('mujoco' in sys.modules)"
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 
 def test_missing_mujoco_says_what_to_install():
-    code = ("import sys; sys.modules['mujoco'] = None\n"
-            "import envs\n"
-            "try:\n    envs.make('Cable')\n"
-            "except ImportError as e:\n    print(e)\n")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                         text=True).stdout
-    assert "pip install 'mujoco" in out
+    assert_missing_module_says_install("mujoco", "Cable", "pip install 'mujoco")
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_check_env(made, name):
-    from gymnasium.utils.env_checker import check_env
-
-    check_env(made[name].unwrapped, skip_render_check=True)
+    check_env_passes(made[name])
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_spaces_state_and_images(made, tasks, name):
     env = made[name]
     u = env.unwrapped
-    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-    assert env.action_space == gym.spaces.Box(-1, 1, (2,), np.float32)
-    assert u.max_steps == 50 and env.spec.max_episode_steps == 50
+    assert_image_spaces(env, 2, 50, STATE_DIMS[name])
     task = tasks[name][0]
     assert isinstance(task, CableTask) and task.start.shape == (STATE_DIMS[name],)
-    assert len(u.state_names) == STATE_DIMS[name]
     obs, info = env.reset(options={"task": task})
     assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8
     np.testing.assert_array_equal(info["state"], task.start)
@@ -138,29 +119,9 @@ def test_free_motion_follows_the_command(made):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_seed_same_task_same_images(name):
-    a, b = envs.make(name), envs.make(name)
-    try:
-        ta = a.unwrapped.sample_task(np.random.default_rng(11))
-        tb = b.unwrapped.sample_task(np.random.default_rng(11))
-        for field in ("start", "goal", "goal_image", "start_sim_state", "goal_sim_state"):
-            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
-        assert (ta.start_config, ta.goal_config) == (tb.start_config, tb.goal_config)
-        actions = np.random.default_rng(2).uniform(-1, 1, (12, 2)).astype(np.float32)
-        oa, _ = a.reset(options={"task": ta})
-        ob, _ = b.reset(options={"task": ta})
-        np.testing.assert_array_equal(oa, ob)
-        for act in actions:
-            oa, _, _, _, ia = a.step(act)
-            ob, _, _, _, ib = b.step(act)
-            np.testing.assert_array_equal(oa, ob)
-            np.testing.assert_array_equal(ia["state"], ib["state"])
-        a.unwrapped.sample_task(np.random.default_rng(5))  # history must not leak in
-        a.reset(options={"task": ta})
-        again = [a.step(act)[0] for act in actions]
-        np.testing.assert_array_equal(again[-1], oa)
-    finally:
-        a.close()
-        b.close()
+    assert_reproducible(name, ("start", "goal", "goal_image", "start_sim_state",
+                               "goal_sim_state", "context", "context_image", "start_config",
+                               "goal_config"), 12, seeded_reset=False)
 
 
 # -- physics ---------------------------------------------------------------------------------

@@ -4,20 +4,22 @@ policy whose episodes move the objects."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
-import gymnasium as gym
 import numpy as np
 import pytest
+from env_checks import (
+    assert_image_spaces,
+    assert_missing_module_says_install,
+    assert_registered,
+    assert_reproducible,
+    check_env_passes,
+    made_fixture,
+    require,
+)
 
-try:  # a broken mujoco raises OSError on import, not ImportError
-    import metaworld  # noqa: F401
-except (ImportError, OSError) as e:
-    pytest.skip(f"metaworld/mujoco unavailable: {e}", allow_module_level=True)
+require("metaworld")
 
-import envs
-from envs.metaworld_tasks import ENVS, MetaworldTask
+import envs  # noqa: E402
+from envs.metaworld_tasks import ENVS, MetaworldTask  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
 
@@ -25,12 +27,7 @@ NAMES = list(envs.METAWORLD_IDS)
 STATE_DIMS = {"Button": 7, "Drawer": 7, "Hammer": 12}
 
 
-@pytest.fixture(scope="module")
-def made():
-    out = {n: envs.make(n) for n in NAMES}
-    yield out
-    for e in out.values():
-        e.close()
+made = made_fixture(NAMES)
 
 
 @pytest.fixture(scope="module")
@@ -41,46 +38,29 @@ def tasks(made):
 
 
 def test_registered_lazily_and_resolved():
-    for short, env_id in envs.METAWORLD_IDS.items():
-        assert env_id in gym.registry and gym.registry[env_id].max_episode_steps == 75
-        assert envs.resolve_env_id(short.lower()) == env_id
-        assert envs.short_name(env_id) == short
-    code = ("import sys, envs; bad = [m for m in ('mujoco', 'metaworld') if m in sys.modules]; "
-            "sys.exit(str(bad) if bad else 0)")
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    assert_registered(envs.METAWORLD_IDS, {n: 75 for n in NAMES}, ("mujoco", "metaworld"))
 
 
 def test_missing_simulator_says_what_to_install():
-    code = ("import sys; sys.modules['metaworld'] = None\n"
-            "import envs\n"
-            "try:\n    envs.make('Button')\n"
-            "except ImportError as e:\n    print(e)\n")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                         text=True).stdout
-    assert "pip install 'metaworld>=3'" in out
+    assert_missing_module_says_install("metaworld", "Button", "pip install 'metaworld>=3'")
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_check_env(made, name):
-    from gymnasium.utils.env_checker import check_env
-
-    check_env(made[name].unwrapped, skip_render_check=True)
+    check_env_passes(made[name])
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_spaces_info_and_task(made, tasks, name):
     env = made[name]
     u = env.unwrapped
-    assert env.observation_space == gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
-    assert env.action_space == gym.spaces.Box(-1, 1, (4,), np.float32)
-    assert u.max_steps == 75 and env.spec.max_episode_steps == 75
+    assert_image_spaces(env, 4, 75, STATE_DIMS[name])
     task = tasks[name][0]
     assert isinstance(task, MetaworldTask) and task.context is None
     assert task.start.shape == task.goal.shape == (STATE_DIMS[name],)
     assert task.goal_image.shape == (64, 64, 3) and task.goal_image.dtype == np.uint8
     obs, info = env.reset(seed=0, options={"task": task})
     assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8
-    assert info["state"].dtype == np.float32 and len(u.state_names) == STATE_DIMS[name]
     np.testing.assert_allclose(info["state"], task.start, atol=1e-6)
     assert info["success"] is False
     np.testing.assert_array_equal(info["goal"], task.goal)
@@ -125,28 +105,8 @@ def test_goal_image_is_exact_and_success_terminates(made, tasks, name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_seed_same_task_same_images(name):
-    a, b = envs.make(name), envs.make(name)
-    try:
-        ta = a.unwrapped.sample_task(np.random.default_rng(11))
-        tb = b.unwrapped.sample_task(np.random.default_rng(11))
-        for field in ("start", "goal", "goal_image", "hand_init", "objects_init"):
-            np.testing.assert_array_equal(getattr(ta, field), getattr(tb, field))
-        actions = np.random.default_rng(2).uniform(-1, 1, (15, 4)).astype(np.float32)
-        oa, _ = a.reset(options={"task": ta})
-        ob, _ = b.reset(options={"task": ta})
-        np.testing.assert_array_equal(oa, ob)
-        for act in actions:
-            oa, _, _, _, ia = a.step(act)
-            ob, _, _, _, ib = b.step(act)
-            np.testing.assert_array_equal(oa, ob)
-            np.testing.assert_array_equal(ia["state"], ib["state"])
-        # history does not leak into a new episode
-        a.reset(options={"task": ta})
-        again = [a.step(act)[0] for act in actions]
-        np.testing.assert_array_equal(again[-1], oa)
-    finally:
-        a.close()
-        b.close()
+    assert_reproducible(name, ("start", "goal", "goal_image", "hand_init", "objects_init"), 15,
+                        seeded_reset=False)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from env_checks import made_fixture
 
 import envs
 from envs.controllers import rollout
@@ -19,12 +20,7 @@ def _rate(env, tasks, controller):
     return float(np.mean([rollout(env, t, controller).success for t in tasks]))
 
 
-@pytest.fixture(scope="module")
-def made():
-    out = {n: envs.make(n) for n in NAMES}
-    yield out
-    for e in out.values():
-        e.close()
+made = made_fixture(NAMES)
 
 
 @pytest.mark.parametrize("name,difficulty", [("BlockS", "hard"), ("BlockAsym", "hard"),
