@@ -38,6 +38,7 @@ Command line (``envs/__main__.py``)::
 
     python -m envs collect BlockS data/blocks [--episodes N] [--seed S] [--overwrite]
     python -m envs coverage data/blocks [--cells 16]
+    python -m envs motion data/button [--threshold 0.01]   # Metaworld: how often objects move
     python -m envs info data/blocks
 """
 
@@ -568,6 +569,24 @@ def coverage(dataset: Dataset, env: gym.Env | str | None = None, cells: int = 16
 
 
 # -- command line -------------------------------------------------------------------------
+def motion_summary(dataset: Dataset, threshold: float = 0.01) -> str:
+    """``MetaworldEnv.object_motion`` of a Metaworld dataset's states, as one line per object:
+    the fraction of episodes in which it moves more than ``threshold`` from its first
+    recorded position and of transitions that move it more than 1 mm."""
+    from envs import short_name
+    from envs.metaworld_tasks import ENVS  # no simulator needed: the states are on disk
+
+    cls = ENVS.get(short_name(dataset.env_id))
+    if cls is None:
+        raise DatasetError(f"motion is defined for the Metaworld datasets "
+                           f"({', '.join(ENVS)}); {dataset.env_id} is not one")
+    r = cls.object_motion(dataset.states, threshold)
+    lines = [f"{dataset.env_id}: {r.episodes} episodes"]
+    lines += [f"  {obj}: moved in {r.moved[obj]:.3f} of episodes (> {threshold * 100:g} cm), "
+              f"{r.transitions[obj]:.3f} of transitions (> 1 mm)" for obj in r.moved]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m envs", description=__doc__.split(
         "\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -584,6 +603,9 @@ def main(argv: list[str] | None = None) -> int:
     v = sub.add_parser("coverage", help="free-space coverage of a dataset")
     v.add_argument("path")
     v.add_argument("--cells", type=int, default=16)
+    m = sub.add_parser("motion", help="how often a Metaworld dataset moves its objects")
+    m.add_argument("path")
+    m.add_argument("--threshold", type=float, default=0.01, help="metres (default 1 cm)")
     i = sub.add_parser("info", help="print a dataset's meta.json summary")
     i.add_argument("path")
     args = parser.parse_args(argv)
@@ -609,6 +631,9 @@ def _run(args: argparse.Namespace) -> int:
                  f" (mean of {len(r.per_context)} contexts, min {np.nanmin(r.per_context):.3f})")
         print(f"{d.env_id}: coverage {r.fraction:.3f} of free {args.cells}x{args.cells} cells"
               f"{extra}, {r.n_states} states")
+    elif args.cmd == "motion":
+        d = load_dataset(args.path, images=False)
+        print(motion_summary(d, args.threshold))
     else:
         meta = json.loads((Path(args.path) / META).read_text())
         print(json.dumps({k: meta[k] for k in meta if k not in ("shards", "env_cfg")},

@@ -181,3 +181,5 @@ def test_coverage_of_a_small_dataset(blocks_dir):
     cov = envs.coverage(d)  # makes its own env from d.env_id
     assert cov.per_context is None and cov.cells == 16 and cov.n_states == 25 * 7
     assert 0.05 < cov.fraction < 1.0
+    with pytest.raises(DatasetError, match="motion is defined for the Metaworld datasets"):
+        ds.motion_summary(d)  # and coverage, conversely, only for the planar envs

@@ -19,6 +19,7 @@ from env_checks import (
 require("metaworld")
 
 import envs  # noqa: E402
+from envs.dataset import motion_summary  # noqa: E402
 from envs.metaworld_tasks import ENVS, MetaworldTask  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
@@ -149,3 +150,5 @@ def test_collect_and_load_dataset(tmp_path):
         assert s1["sha256"] == s2["sha256"]  # bitwise reproducible
     resumed = envs.collect("Drawer", tmp_path / "d", episodes=2, shard_size=1, progress=False)
     assert resumed.shards_written == 0 and resumed.shards_skipped == 2
+    m = ENVS["Drawer"].object_motion(d.states)
+    assert f"drawer: moved in {m.moved['drawer']:.3f} of episodes" in motion_summary(d)
