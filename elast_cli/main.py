@@ -34,7 +34,7 @@ def cmd_train(args) -> None:
         raise SystemExit(f"error: {e}") from None
     data = as_training_data(ds)
     cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
-                  use_context=data.has_context)
+                  use_context=data.has_context, env_id=env_id)
     r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
               threads=args.threads)
     per = ", ".join(f"{k} {v:.0f} s" for k, v in r.stage_seconds.items())

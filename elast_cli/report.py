@@ -659,10 +659,13 @@ def cmd_report(args) -> None:
     if args.figures:
         figs = make_report_figures(store, Path(args.out).parent / "img", cases=args.cases,
                                    chunk=args.chunk)
-    all_cells = build_grid(tasks=args.tasks.split(",") if args.tasks else None,
-                           methods=args.methods.split(",") if args.methods else None,
-                           seeds=SEEDS, sweeps=not args.no_sweeps)
-    out = write_results_md(Path(args.out), store, all_cells, cases=args.cases,
+    # RESULTS.md always describes the whole grid from what is stored, whatever part of it
+    # this run was told to run (--tasks/--methods/--seeds only choose what runs)
+    filtered = args.tasks or args.methods or args.no_sweeps or args.seeds != ",".join(
+        map(str, SEEDS))
+    if filtered:
+        command = "elast report --write-only" + (" --figures" if args.figures else "")
+    out = write_results_md(Path(args.out), store, build_grid(), cases=args.cases,
                            chunk=args.chunk, command=command, figures=figs)
     print(f"wrote {out}")
     if summary.get("interrupted"):

@@ -34,6 +34,7 @@ from training.models import (
     Policy,
     TransitionDensity,
     VAEEncoder,
+    encoder_channels,
 )
 from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
 
@@ -55,7 +56,7 @@ def build_modules(cfg: TrainCfg, *, action_dim: int, mean_image: np.ndarray,
     torch.manual_seed(cfg.seed)
     has_ctx = context_mean_image is not None
     ctx_dim = cfg.context_ae.context_dim if has_ctx else 0
-    in_ch = 6 if has_ctx else 3
+    in_ch = encoder_channels(has_ctx, cfg.encoder_context)
     d = cfg.encoder.latent_dim if cfg.encoder_kind == "cpc" else cfg.vae.latent_dim
     m: dict[str, torch.nn.Module] = {"normaliser": ImageNormaliser(mean_image, pixel_std)}
     if has_ctx:
@@ -85,7 +86,7 @@ def runtime_from_modules(m: dict, cfg: TrainCfg, env_id: str, action_low, action
         step_mean=m["density"].step_mean.numpy(), noise_std=m["density"].noise_std.numpy(),
         action_low=action_low, action_high=action_high, calibration=calibration,
         context_ae=m.get("context_ae"), context_normaliser=m.get("context_normaliser"),
-        encoder_kind=cfg.encoder_kind)
+        encoder_kind=cfg.encoder_kind, encoder_context=cfg.encoder_context)
 
 
 def _sha256(path: Path) -> str:

@@ -116,6 +116,12 @@ class TrainCfg:
     #: use the context autoencoder's vector as the dynamics/density/policy context
     #: (parameterised environments); the encoder always sees the context image.
     use_context_ae: bool = False
+    #: how the encoder sees the context image (parameterised environments): "concat", the
+    #: appendix's image and context image stacked on channels; or "difference", the image
+    #: minus the context image (the scene without the agent), which leaves only the agent,
+    #: so the latent cannot depend on the layout and the context reaches the models through
+    #: the context-AE vector alone (docs/MODELS.md, BlockParam8).
+    encoder_context: str = "concat"
     encoder: EncoderCfg = field(default_factory=EncoderCfg)
     ensemble: EnsembleCfg = field(default_factory=EnsembleCfg)
     density: DensityCfg = field(default_factory=DensityCfg)
@@ -147,9 +153,21 @@ class TrainCfg:
         return cls(**kw)
 
 
+#: Per-environment departures from a profile, applied by ``profile(..., env_id=...)``
+#: (``elast train`` passes the dataset's env). BlockParam8 (appendix D.7, 8 random
+#: obstacles): with the image and context image stacked, the CPC latent of the same block
+#: position differs from layout to layout and the one-step dynamics error was 0.48 d_avg
+#: (BlockParam: 0.17) whatever the context input of the dynamics; the difference image
+#: makes the latent layout-free. Measured in docs/MODELS.md ("BlockParam8").
+ENV_TRAIN_OVERRIDES: dict[str, dict] = {
+    "elast/BlockParam8-v0": {"encoder_context": "difference"},
+}
+
+
 def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
-            use_context: bool = False) -> TrainCfg:
-    """The ``quick`` or ``paper`` profile. Context environments get four hidden layers."""
+            use_context: bool = False, env_id: str | None = None) -> TrainCfg:
+    """The ``quick`` or ``paper`` profile. Context environments get four hidden layers;
+    ``env_id`` applies that environment's ``ENV_TRAIN_OVERRIDES``."""
     hidden = (64, 64, 64, 64) if use_context else (64, 64, 64)
     if name == "quick":
         cfg = TrainCfg(profile="quick")
@@ -176,12 +194,19 @@ def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
     if encoder_kind not in ("cpc", "vae", "vae_dyn"):
         raise ValueError(f"unknown encoder_kind {encoder_kind!r}: use cpc, vae or vae_dyn")
     vae = dataclasses.replace(cfg.vae, dynamics_weight=1.0 if encoder_kind == "vae_dyn" else 0.0)
-    return dataclasses.replace(
+    cfg = dataclasses.replace(
         cfg, seed=seed, encoder_kind=encoder_kind, use_context_ae=use_context, vae=vae,
         ensemble=dataclasses.replace(cfg.ensemble, hidden=hidden),
         density=dataclasses.replace(cfg.density, hidden=hidden),
         policy=dataclasses.replace(cfg.policy, hidden=hidden),
     )
+    if name != "tiny" and env_id in ENV_TRAIN_OVERRIDES:
+        over = dict(ENV_TRAIN_OVERRIDES[env_id])
+        for sub_name in ("encoder",):  # nested overrides: {"encoder": {"iterations": ...}}
+            if sub_name in over:
+                over[sub_name] = dataclasses.replace(getattr(cfg, sub_name), **over[sub_name])
+        cfg = dataclasses.replace(cfg, **over)
+    return cfg
 
 
 # --- behavioural-cloning baselines (appendix C.3, C.7) ----------------------------------

@@ -18,6 +18,7 @@ from training.config import DensityCfg, EncoderCfg, EnsembleCfg, GCBCCfg, Policy
 from training.nets import MLP, ConvDecoder, ConvEncoder, EnsembleMLP
 
 __all__ = [
+    "encoder_input", "encoder_channels", "ENCODER_CONTEXT_MODES",
     "ImageNormaliser", "CPCEncoder", "VAEEncoder", "ContextAE", "DynamicsEnsemble",
     "TransitionDensity", "Policy", "GCBCPolicy", "VisualGCBCPolicy",
 ]
@@ -37,6 +38,32 @@ class ImageNormaliser(nn.Module):
     def forward(self, images_u8: torch.Tensor) -> torch.Tensor:
         x = images_u8.permute(0, 3, 1, 2).float().div_(255.0)  # a channels-last view
         return (x - self.mean) * self.scale
+
+
+ENCODER_CONTEXT_MODES = ("concat", "difference")
+
+
+def encoder_input(norm: "ImageNormaliser", images_u8: torch.Tensor,
+                  ctx_norm: "ImageNormaliser | None" = None,
+                  context_u8: torch.Tensor | None = None, mode: str = "concat") -> torch.Tensor:
+    """The encoder's input for uint8 images (B, H, W, 3) and, in parameterised environments,
+    their context images (B, H, W, 3): ``concat`` -> (B, 6, H, W), the normalised image and
+    context image; ``difference`` -> (B, 3, H, W), (image - context) / 255 on the image
+    normaliser's scale (zero wherever the agent is not)."""
+    if context_u8 is None:
+        return norm(images_u8)
+    if mode == "concat":
+        return torch.cat([norm(images_u8), ctx_norm(context_u8)], 1)
+    if mode == "difference":
+        diff = (images_u8.float() - context_u8.float()).permute(0, 3, 1, 2).div_(255.0)
+        return diff * norm.scale
+    raise ValueError(f"unknown encoder_context {mode!r}: use one of {ENCODER_CONTEXT_MODES}")
+
+
+def encoder_channels(has_context: bool, mode: str = "concat") -> int:
+    if mode not in ENCODER_CONTEXT_MODES:
+        raise ValueError(f"unknown encoder_context {mode!r}: use one of {ENCODER_CONTEXT_MODES}")
+    return 6 if has_context and mode == "concat" else 3
 
 
 class CPCEncoder(nn.Module):

@@ -22,6 +22,7 @@ from training.bundle import build_modules, runtime_from_modules, write_bundle
 from training.config import TrainCfg
 from training.data import TrainingData
 from training.fit import fit, prepare_work_dir
+from training.models import encoder_input
 from training.runtime import ModelCalibration, TrainedLatentModel
 
 __all__ = ["TrainResult", "train", "encode_dataset", "calibrate"]
@@ -43,13 +44,17 @@ def _seed_all(seed: int) -> None:
     np.random.seed(seed)
 
 
+def _u8(imgs: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(imgs))
+
+
 def _images(norm, imgs: np.ndarray) -> torch.Tensor:
-    return norm(torch.from_numpy(np.ascontiguousarray(imgs)))
+    return norm(_u8(imgs))
 
 
 def encode_dataset(encoder, norm, data: TrainingData, ctx_norm=None,
-                   batch_size: int = 512) -> np.ndarray:
-    """Latents of every frame: (N, T+1, D) float32."""
+                   batch_size: int = 512, encoder_context: str = "concat") -> np.ndarray:
+    """Latents of every frame: (N, T+1, D) float32 (``encoder_context``: TrainCfg's)."""
     n, t1 = data.obs.shape[:2]
     flat = data.obs.reshape(n * t1, *data.obs.shape[2:])
     ctx_of_frame = None
@@ -58,10 +63,9 @@ def encode_dataset(encoder, norm, data: TrainingData, ctx_norm=None,
     out = []
     with torch.no_grad():
         for i in range(0, len(flat), batch_size):
-            x = _images(norm, flat[i:i + batch_size])
-            if ctx_of_frame is not None:
-                x = torch.cat([x, _images(ctx_norm, data.context_images[
-                    ctx_of_frame[i:i + batch_size]])], 1)
+            ctx = None if ctx_of_frame is None else _u8(
+                data.context_images[ctx_of_frame[i:i + batch_size]])
+            x = encoder_input(norm, _u8(flat[i:i + batch_size]), ctx_norm, ctx, encoder_context)
             out.append(encoder(x).numpy())
     return np.concatenate(out).reshape(n, t1, -1).astype(np.float32)
 
@@ -142,12 +146,12 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     def enc_step(it):
         ep, t, groups = data.sample_windows(bs, k, cpb)
         imgs, acts = data.windows(ep, t, k)
-        x = _images(norm, imgs.reshape(-1, *imgs.shape[2:]))
-        c = None
+        c = ctx = None
         if data.has_context:
-            ctx = np.repeat(data.context_of(ep), k + 1, axis=0)
-            x = torch.cat([x, _images(ctx_norm, ctx)], 1)
+            ctx = _u8(np.repeat(data.context_of(ep), k + 1, axis=0))
             c = ctx_vec_of_ep[torch.as_tensor(ep)]
+        x = encoder_input(norm, _u8(imgs.reshape(-1, *imgs.shape[2:])), ctx_norm, ctx,
+                          cfg.encoder_context)
         ramp = cfg.encoder.k_h_ramp
         k_h = cfg.encoder.k_h * min(1.0, it / ramp) if ramp > 0 else cfg.encoder.k_h
         g = None if groups is None else torch.as_tensor(groups)
@@ -161,7 +165,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         z_all = np.load(lat_path)
     else:
         t0 = time.perf_counter()
-        z_all = encode_dataset(enc, norm, data, ctx_norm)
+        z_all = encode_dataset(enc, norm, data, ctx_norm, encoder_context=cfg.encoder_context)
         np.save(work / "latents.tmp.npy", z_all)
         os.replace(work / "latents.tmp.npy", lat_path)
         times["encode_dataset"] = time.perf_counter() - t0

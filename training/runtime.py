@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from training.models import encoder_input
+
 __all__ = ["ModelCalibration", "TrainedLatentModel", "NumpyMLP", "NumpyEnsemble"]
 
 
@@ -141,9 +143,11 @@ class TrainedLatentModel:
                  calibration: ModelCalibration | None, context_ae: torch.nn.Module | None = None,
                  context_normaliser: torch.nn.Module | None = None,
                  context_vector: np.ndarray | None = None, context_image: np.ndarray | None = None,
-                 encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None):
+                 encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None,
+                 encoder_context: str = "concat"):
         self.env_id = env_id
         self.encoder_kind = encoder_kind
+        self.encoder_context = encoder_context
         self._encoder, self._norm = encoder.eval(), normaliser.eval()
         self._ensemble, self._density, self._policy = ensemble, density, policy
         self._step_mean = np.asarray(step_mean, np.float32)
@@ -194,6 +198,7 @@ class TrainedLatentModel:
                     calibration=self.calibration, context_ae=self._ctx_ae,
                     context_normaliser=self._ctx_norm, context_vector=self._c,
                     context_image=self._ctx_image, encoder_kind=self.encoder_kind,
+                    encoder_context=self.encoder_context,
                     member_subset=self._members)
         args.update(kw)
         return TrainedLatentModel(**args)
@@ -217,11 +222,11 @@ class TrainedLatentModel:
         out = []
         with torch.no_grad():
             for i in range(0, len(images), batch_size):
-                x = self._norm(torch.from_numpy(images[i:i + batch_size]))
+                batch = torch.from_numpy(images[i:i + batch_size])
+                ctx = None
                 if self._ctx_image is not None:
-                    ctx = np.broadcast_to(self._ctx_image, images[i:i + batch_size].shape)
-                    x = torch.cat([x, self._ctx_norm(torch.from_numpy(
-                        np.ascontiguousarray(ctx)))], 1)
+                    ctx = torch.from_numpy(np.repeat(self._ctx_image[None], len(batch), 0))
+                x = encoder_input(self._norm, batch, self._ctx_norm, ctx, self.encoder_context)
                 out.append(self._encoder(x).numpy())
         z = np.concatenate(out).astype(np.float32) if out else np.zeros((0, self.latent_dim),
                                                                           np.float32)

@@ -138,6 +138,32 @@ def test_context_bundle(tmp_path, dot_ctx_data):
     assert b0.predict(z0, np.zeros((9, 2), np.float32)).shape == (3, 9, 16)
 
 
+def test_difference_encoder_context(tmp_path, dot_ctx_data):
+    """encoder_context="difference": the encoder sees the image minus its context image, so
+    the latent depends on the agent alone (docs/MODELS.md, BlockParam8)."""
+    import dataclasses
+
+    from training.models import encoder_channels, encoder_input
+
+    out = tmp_path / "diff"
+    cfg = dataclasses.replace(profile("tiny", use_context=True), encoder_context="difference")
+    train(dot_ctx_data, out, cfg, progress=False)
+    model = load_bundle(out)
+    assert model.encoder_context == "difference"
+    c0, c1 = dot_ctx_data.context_images[0], dot_ctx_data.context_images[1]
+    assert not np.array_equal(c0, c1)
+    b0, b1 = model.bind_context(c0), model.bind_context(c1)
+    # an image without the agent is its context: zero input, the same latent in every layout
+    np.testing.assert_allclose(b0.encode(c0[None]), b1.encode(c1[None]), atol=1e-6)
+    x = encoder_input(model._norm, torch.from_numpy(dot_ctx_data.obs[0]), None,
+                      torch.from_numpy(np.broadcast_to(c0, dot_ctx_data.obs[0].shape).copy()),
+                      "difference")
+    assert x.shape[1] == 3 == encoder_channels(True, "difference")
+    assert encoder_channels(True, "concat") == 6 and encoder_channels(False, "concat") == 3
+    with pytest.raises(ValueError, match="unknown encoder_context 'sum'"):
+        encoder_channels(True, "sum")
+
+
 def test_wrong_env_refused(tiny_bundle):
     with pytest.raises(BundleError, match="not for elast/BlockS-v0"):
         load_bundle(tiny_bundle, env_id="elast/BlockS-v0")
@@ -237,3 +263,15 @@ def test_interrupted_training_resumes(tmp_path, dot_data, monkeypatch):
     r = train(dot_data, tmp_path / "m", profile("tiny"), progress=False)
     assert "encoder" not in r.stage_seconds or r.stage_seconds["encoder"] < 0.5  # resumed
     load_bundle(tmp_path / "m")
+
+
+def test_env_overrides_apply_to_their_env_only():
+    from training.config import ENV_TRAIN_OVERRIDES
+
+    bp8 = profile("quick", use_context=True, env_id="elast/BlockParam8-v0")
+    assert bp8.encoder_context == ENV_TRAIN_OVERRIDES["elast/BlockParam8-v0"]["encoder_context"]
+    assert profile("quick", use_context=True, env_id="elast/BlockParam-v0").encoder_context == \
+        "concat"  # the appendix's input elsewhere
+    assert profile("quick", use_context=True).encoder_context == "concat"
+    assert profile("tiny", use_context=True, env_id="elast/BlockParam8-v0") == \
+        profile("tiny", use_context=True)  # the test profile stays as it is
