@@ -4,19 +4,11 @@ policy whose episodes move the objects."""
 
 from __future__ import annotations
 
+import env_checks as checks
 import numpy as np
 import pytest
-from env_checks import (
-    assert_image_spaces,
-    assert_missing_module_says_install,
-    assert_registered,
-    assert_reproducible,
-    check_env_passes,
-    made_fixture,
-    require,
-)
 
-require("metaworld")
+checks.require("metaworld")
 
 import envs  # noqa: E402
 from envs.dataset import motion_summary  # noqa: E402
@@ -28,7 +20,7 @@ NAMES = list(envs.METAWORLD_IDS)
 STATE_DIMS = {"Button": 7, "Drawer": 7, "Hammer": 12}
 
 
-made = made_fixture(NAMES)
+made = checks.made_fixture(NAMES)
 
 
 @pytest.fixture(scope="module")
@@ -39,23 +31,23 @@ def tasks(made):
 
 
 def test_registered_lazily_and_resolved():
-    assert_registered(envs.METAWORLD_IDS, {n: 75 for n in NAMES}, ("mujoco", "metaworld"))
+    checks.assert_registered(envs.METAWORLD_IDS, {n: 75 for n in NAMES}, ("mujoco", "metaworld"))
 
 
 def test_missing_simulator_says_what_to_install():
-    assert_missing_module_says_install("metaworld", "Button", "pip install 'metaworld>=3'")
+    checks.assert_missing_module_says_install("metaworld", "Button", "pip install 'metaworld>=3'")
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_check_env(made, name):
-    check_env_passes(made[name])
+    checks.check_env_passes(made[name])
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_spaces_info_and_task(made, tasks, name):
     env = made[name]
     u = env.unwrapped
-    assert_image_spaces(env, 4, 75, STATE_DIMS[name])
+    checks.assert_image_spaces(env, 4, 75, STATE_DIMS[name])
     task = tasks[name][0]
     assert isinstance(task, MetaworldTask) and task.context is None
     assert task.start.shape == task.goal.shape == (STATE_DIMS[name],)
@@ -106,8 +98,8 @@ def test_goal_image_is_exact_and_success_terminates(made, tasks, name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_same_seed_same_task_same_images(name):
-    assert_reproducible(name, ("start", "goal", "goal_image", "hand_init", "objects_init"), 15,
-                        seeded_reset=False)
+    fields = ("start", "goal", "goal_image", "hand_init", "objects_init")
+    checks.assert_reproducible(name, fields, 15, seeded_reset=False)
 
 
 @pytest.mark.parametrize("name", NAMES)
