@@ -39,16 +39,25 @@ def atomic_torch_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def prepare_work_dir(work: Path, stamp: dict, overwrite: bool) -> None:
+def prepare_work_dir(work: Path, stamp: dict, overwrite: bool,
+                     normalise: Callable[[dict], dict] | None = None) -> None:
     """Create ``work`` for a resumable run identified by ``stamp`` (its config, data...).
 
     An interrupted run with the same stamp is resumed; one with another stamp is refused
-    unless ``overwrite``, which starts over.
+    unless ``overwrite``, which starts over. ``normalise`` maps a stored stamp to the current
+    form first (a run interrupted before a config field was added stores no value for it:
+    the field's default is what it ran with).
     """
     work = Path(work)
     path = work / "train_cfg.json"
     if path.exists() and not overwrite:
-        if json.loads(path.read_text()) != json.loads(json.dumps(stamp)):
+        stored = json.loads(path.read_text())
+        if normalise is not None:
+            try:
+                stored = json.loads(json.dumps(normalise(stored)))
+            except (KeyError, TypeError, ValueError):
+                pass  # not a stamp of this kind: compared as it is, and refused
+        if stored != json.loads(json.dumps(stamp)):
             raise RuntimeError(
                 f"{work} holds an interrupted training run with another config or dataset; "
                 "rerun with the same arguments to resume it, or pass --overwrite to start over")

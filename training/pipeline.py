@@ -103,7 +103,8 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         torch.set_num_threads(threads)
     work = out / ".work"
     prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": data.env_id,
-                            "fingerprint": data.fingerprint}, overwrite)
+                            "fingerprint": data.fingerprint}, overwrite,
+                     normalise=lambda st: st | {"cfg": TrainCfg.from_dict(st["cfg"]).to_dict()})
     _seed_all(cfg.seed)
     t_start = time.perf_counter()
     times: dict[str, float] = {}

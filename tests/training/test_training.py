@@ -275,3 +275,22 @@ def test_env_overrides_apply_to_their_env_only():
     assert profile("quick", use_context=True).encoder_context == "concat"
     assert profile("tiny", use_context=True, env_id="elast/BlockParam8-v0") == \
         profile("tiny", use_context=True)  # the test profile stays as it is
+
+
+def test_a_run_interrupted_before_a_new_config_field_resumes(tmp_path):
+    """A .work stamp written before a TrainCfg field existed (here encoder_context) is the
+    field's default: the run resumes; a real difference is still refused."""
+    from training.config import TrainCfg
+    from training.fit import prepare_work_dir
+
+    cfg = profile("tiny")
+    old = cfg.to_dict()
+    del old["encoder_context"]
+    work = tmp_path / ".work"
+    work.mkdir()
+    (work / "train_cfg.json").write_text(json.dumps({"cfg": old, "env_id": "e"}))
+    norm = lambda st: st | {"cfg": TrainCfg.from_dict(st["cfg"]).to_dict()}  # noqa: E731
+    prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": "e"}, False, normalise=norm)
+    other = profile("tiny", seed=5).to_dict()
+    with pytest.raises(RuntimeError, match="another config"):
+        prepare_work_dir(work, {"cfg": other, "env_id": "e"}, False, normalise=norm)
