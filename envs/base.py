@@ -1,5 +1,6 @@
 """Shared plumbing of the image-observation environments (``BlockEnv``, ``CableEnv``,
-``MetaworldEnv``): configuration and spaces, action checking, ``render`` and ``__del__``."""
+``MetaworldEnv``): configuration and spaces, action checking, ``render``,
+``render_sim_state`` and ``__del__``."""
 
 from __future__ import annotations
 
@@ -63,6 +64,17 @@ class ImageEnvMixin:
         truncated = (not terminated) and self._elapsed >= self.max_steps
         self._obs = self.render_image()  # type: ignore[attr-defined]
         return info, terminated, truncated
+
+    def render_sim_state(self, state: np.ndarray) -> np.ndarray:
+        """The image of a saved ``get_sim_state``, leaving the simulation as it was:
+        (S, S, 3) uint8. The state must come from the current layout or object placement
+        (MuJoCo's integration state holds neither): reset to its task first."""
+        now = self.get_sim_state()  # type: ignore[attr-defined]
+        try:
+            self.set_sim_state(state)  # type: ignore[attr-defined]
+            return self.render_image()  # type: ignore[attr-defined]
+        finally:
+            self.set_sim_state(now)  # type: ignore[attr-defined]
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array" and self._obs is not None:

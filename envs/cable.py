@@ -668,16 +668,6 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._renderer.update_scene(self.data, "top", self._vopt)
         return self._renderer.render().copy()
 
-    def render_sim_state(self, state: np.ndarray) -> np.ndarray:
-        """The image of a saved ``get_sim_state`` in the current layout, leaving the
-        simulation as it was: (S, S, 3) uint8."""
-        now = self.get_sim_state()
-        try:
-            self.set_sim_state(state)
-            return self.render_image()
-        finally:
-            self.set_sim_state(now)
-
     def context_image(self, context: np.ndarray | None = None) -> np.ndarray:
         """The scene without the cable and its end (S, S, 3) uint8 (None: current layout)."""
         keep = self._posts.copy()

@@ -28,7 +28,6 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
     from tqdm.auto import tqdm
 
@@ -50,29 +49,38 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
         # the arms: the image shows the workspace, states are joint angles (drawn at the tip)
         H = getattr(base.cfg, "workspace_half", base.cfg.half_size)
         to_xy = getattr(base, "tip_positions", lambda q: np.asarray(q).reshape(-1, 2))
-        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
-        for ax, (title, img) in zip(axes, panels):
-            ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest")
-            ax.set_title(title, fontsize=7)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if title == "geodesic path":
-                xy = to_xy(path.states[:, :2])
-                ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:red", lw=1)
-                ax.plot(*to_xy(task.start)[0], "o", color="tab:red", ms=3)
-                ax.plot(*to_xy(task.goal)[0], "*", color="tab:green", ms=6)
-                if base.one_way is not None:
-                    x0, x1, y0, y1 = base.one_way.box
-                    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--",
-                                           ec="tab:blue", lw=0.8))
-                    ax.annotate("", (x0 + 0.5 * (x1 - x0), y0), (x0 + 0.5 * (x1 - x0), y1),
-                                arrowprops={"arrowstyle": "->", "color": "tab:blue"})
-                ax.set_xlabel(f"{path.steps} steps, {'ok' if path.success else 'failed'}",
-                              fontsize=6, labelpad=1)
+        fig, axes = _image_row(panels, (-H, H, -H, H), fontsize=7)
+        ax = axes["geodesic path"]
+        xy = to_xy(path.states[:, :2])
+        ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:red", lw=1)
+        ax.plot(*to_xy(task.start)[0], "o", color="tab:red", ms=3)
+        ax.plot(*to_xy(task.goal)[0], "*", color="tab:green", ms=6)
+        if base.one_way is not None:
+            x0, x1, y0, y1 = base.one_way.box
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--",
+                                   ec="tab:blue", lw=0.8))
+            ax.annotate("", (x0 + 0.5 * (x1 - x0), y0), (x0 + 0.5 * (x1 - x0), y1),
+                        arrowprops={"arrowstyle": "->", "color": "tab:blue"})
+        ax.set_xlabel(f"{path.steps} steps, {'ok' if path.success else 'failed'}",
+                      fontsize=6, labelpad=1)
         fig.suptitle(f"{resolve_env_id(name)} ({task.difficulty} test case)", fontsize=8, y=0.98)
         return _save(fig, out, name)
     finally:
         env.close()
+
+
+def _image_row(panels: list[tuple[str, np.ndarray]], extent: tuple | None = None,
+               fontsize: int = 6) -> tuple[Any, dict[str, Any]]:
+    """One figure row of (title, image) panels without ticks: (figure, {title: axes})."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
+    for ax, (title, img) in zip(axes, panels):
+        ax.imshow(img, extent=extent, interpolation="nearest")
+        ax.set_title(title, fontsize=fontsize)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    return fig, dict(zip([t for t, _ in panels], axes))
 
 
 def _save(fig: Any, out: Path, name: str) -> Path:
@@ -93,7 +101,6 @@ def metaworld_figure(name: str, out: Path, seed: int = 0) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     env = make(name)
     base = env.unwrapped
@@ -108,12 +115,7 @@ def metaworld_figure(name: str, out: Path, seed: int = 0) -> Path:
         panels = [("start", start), (f"goal ({task.scripted_steps} scripted steps)",
                                      task.goal_image)]
         panels += [(f"data t={t}", frames[t]) for t in (0, 10, 20, 30, 40, 50)]
-        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
-        for ax, (title, img) in zip(axes, panels):
-            ax.imshow(img, interpolation="nearest")
-            ax.set_title(title, fontsize=6)
-            ax.set_xticks([])
-            ax.set_yticks([])
+        fig, _ = _image_row(panels)
         fig.suptitle(f"{resolve_env_id(name)}: a test case and a data episode (64x64)",
                      fontsize=8, y=0.98)
         return _save(fig, out, name)
@@ -128,7 +130,6 @@ def cable_figure(name: str, out: Path, seed: int = 0) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     env = make(name)
     base = env.unwrapped
@@ -145,17 +146,12 @@ def cable_figure(name: str, out: Path, seed: int = 0) -> Path:
         panels.append(("retrace path", start))
         panels += [(f"data t={t}", frames[t]) for t in np.linspace(0, T, 4).round().astype(int)]
         H = base.cfg.half_size
-        fig, axes = plt.subplots(1, len(panels), figsize=(1.45 * len(panels), 1.95), dpi=100)
-        for ax, (title, img) in zip(axes, panels):
-            ax.imshow(img, extent=(-H, H, -H, H), interpolation="nearest")
-            ax.set_title(title, fontsize=6)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            if title == "retrace path":
-                ax.plot(ref.ends[:, 0], ref.ends[:, 1], "-", color="tab:blue", lw=0.8)
-                ax.plot(*task.goal_nodes[-1], "*", color="tab:green", ms=6)
-                ax.set_xlabel(f"{ref.steps} steps, {'ok' if ref.success else 'failed'}",
-                              fontsize=6, labelpad=1)
+        fig, axes = _image_row(panels, (-H, H, -H, H))
+        ax = axes["retrace path"]
+        ax.plot(ref.ends[:, 0], ref.ends[:, 1], "-", color="tab:blue", lw=0.8)
+        ax.plot(*task.goal_nodes[-1], "*", color="tab:green", ms=6)
+        ax.set_xlabel(f"{ref.steps} steps, {'ok' if ref.success else 'failed'}",
+                      fontsize=6, labelpad=1)
         fig.suptitle(f"{resolve_env_id(name)}: a test case, its reference solution, a data "
                      f"episode (64x64)", fontsize=8, y=0.98)
         return _save(fig, out, name)

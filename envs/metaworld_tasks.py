@@ -303,18 +303,6 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._renderer.update_scene(self._mw.data, self._cam, self._vopt)
         return self._renderer.render().copy()
 
-    def render_sim_state(self, state: np.ndarray) -> np.ndarray:
-        """The image of a saved ``get_sim_state``, leaving the simulation as it was:
-        (S, S, 3) uint8. The state must come from an episode with the same object placement
-        (Metaworld places the objects in the model, not in the state): reset to its task
-        first."""
-        now = self.get_sim_state()
-        try:
-            self.set_sim_state(state)
-            return self.render_image()
-        finally:
-            self.set_sim_state(now)
-
     def state(self) -> np.ndarray:
         """True low-dimensional state (``state_names``): (S,) float32."""
         return np.concatenate([self._mw_obs[:4], self._objects()]).astype(np.float32)

@@ -201,11 +201,7 @@ def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
         policy=dataclasses.replace(cfg.policy, hidden=hidden),
     )
     if name != "tiny" and env_id in ENV_TRAIN_OVERRIDES:
-        over = dict(ENV_TRAIN_OVERRIDES[env_id])
-        for sub_name in ("encoder",):  # nested overrides: {"encoder": {"iterations": ...}}
-            if sub_name in over:
-                over[sub_name] = dataclasses.replace(getattr(cfg, sub_name), **over[sub_name])
-        cfg = dataclasses.replace(cfg, **over)
+        cfg = dataclasses.replace(cfg, **ENV_TRAIN_OVERRIDES[env_id])
     return cfg
 
 

@@ -52,6 +52,12 @@ def _images(norm, imgs: np.ndarray) -> torch.Tensor:
     return norm(_u8(imgs))
 
 
+def normalise_stamp(stamp: dict) -> dict:
+    """A stored ``.work/train_cfg.json`` stamp in the current form: its config through
+    ``TrainCfg.from_dict``, so a field added since it was written reads as its default."""
+    return stamp | {"cfg": TrainCfg.from_dict(stamp["cfg"]).to_dict()}
+
+
 def encode_dataset(encoder, norm, data: TrainingData, ctx_norm=None,
                    batch_size: int = 512, encoder_context: str = "concat") -> np.ndarray:
     """Latents of every frame: (N, T+1, D) float32 (``encoder_context``: TrainCfg's)."""
@@ -104,7 +110,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     work = out / ".work"
     prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": data.env_id,
                             "fingerprint": data.fingerprint}, overwrite,
-                     normalise=lambda st: st | {"cfg": TrainCfg.from_dict(st["cfg"]).to_dict()})
+                     normalise=normalise_stamp)
     _seed_all(cfg.seed)
     t_start = time.perf_counter()
     times: dict[str, float] = {}

@@ -280,8 +280,8 @@ def test_env_overrides_apply_to_their_env_only():
 def test_a_run_interrupted_before_a_new_config_field_resumes(tmp_path):
     """A .work stamp written before a TrainCfg field existed (here encoder_context) is the
     field's default: the run resumes; a real difference is still refused."""
-    from training.config import TrainCfg
     from training.fit import prepare_work_dir
+    from training.pipeline import normalise_stamp as norm
 
     cfg = profile("tiny")
     old = cfg.to_dict()
@@ -289,7 +289,6 @@ def test_a_run_interrupted_before_a_new_config_field_resumes(tmp_path):
     work = tmp_path / ".work"
     work.mkdir()
     (work / "train_cfg.json").write_text(json.dumps({"cfg": old, "env_id": "e"}))
-    norm = lambda st: st | {"cfg": TrainCfg.from_dict(st["cfg"]).to_dict()}  # noqa: E731
     prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": "e"}, False, normalise=norm)
     other = profile("tiny", seed=5).to_dict()
     with pytest.raises(RuntimeError, match="another config"):
