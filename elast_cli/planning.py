@@ -129,17 +129,33 @@ class CaseResult:
     planning_times: list[float]
     n_approximate: int
     final_distance: float
+    n_blocked: int = 0  # steps execution feedback recorded as blocked
 
 
 def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int,
-            keep_observations: bool = False, **planner_overrides):
+            keep_observations: bool = False, feedback: str | None = None,
+            **planner_overrides):
+    """The MPCCfg of a command; ``feedback`` "on"/"off" overrides the env's default."""
     from elast_ompl import ElastCfg, MPCCfg
+    from elast_ompl.feedback import FeedbackCfg
     short = short_name(env_id)
     base = ElastCfg.for_env(short, seed=seed, **planner_overrides)
     if n_iter is not None:
         base = base.replace(n_iter=n_iter)
+    extra = {}
+    if feedback is not None:
+        if feedback not in ("on", "off"):
+            raise SystemExit(f"error: --feedback takes 'on' or 'off', not {feedback!r}")
+        extra["feedback"] = FeedbackCfg() if feedback == "on" else None
     return MPCCfg.for_env(short, planner=base, time_limit=time_limit, seed=seed,
-                          keep_observations=keep_observations)
+                          keep_observations=keep_observations, **extra)
+
+
+def recorded_cfg(planner_cfg: dict, mpc) -> dict:
+    """A model-based planner's recorded ``planner_cfg``: its own config plus the MPC loop's
+    execution feedback (``mpc_feedback``: the FeedbackCfg fields, or None when off)."""
+    fb = None if mpc.feedback is None else dataclasses.asdict(mpc.feedback)
+    return {**planner_cfg, "mpc_feedback": fb}
 
 
 def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None,
@@ -170,7 +186,7 @@ def cmd_plan(args) -> None:
     planner = _planner(args.planner)
     _check_ablation(planner, args)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
-                  **planner_overrides(args))
+                  feedback=args.feedback, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     out = Path(args.out)
@@ -206,13 +222,14 @@ def cmd_plan(args) -> None:
 # --- elast evaluate ---------------------------------------------------------------
 def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty: str | None,
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
-             controller=None, first_case: int = 0, **planner_overrides) -> dict:
+             controller=None, first_case: int = 0, feedback: str | None = None,
+             **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
     i from ``first_case``); a baseline runs through its ``controller`` (make_controller)."""
     from tqdm.auto import tqdm
 
     import envs
-    cfg = mpc_cfg(env_id, n_iter, time_limit, seed, **planner_overrides)
+    cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, **planner_overrides)
     single_thread()
     env = envs.make(env_id)
     rows: list[CaseResult] = []
@@ -225,7 +242,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
             _, ep, dist = run_case(env, model, planner, cfg, s, difficulty, controller)
             rows.append(CaseResult(i, s, bool(ep.success), int(ep.steps), ep.end_reason,
                                    [float(t) for t in ep.planning_times], int(ep.n_approximate),
-                                   dist))
+                                   dist, int(ep.n_blocked)))
             bar.set_postfix(success=f"{np.mean([r.success for r in rows]):.2f}")
     finally:
         env.close()
@@ -243,9 +260,10 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "planning_time_p10_s": float(np.percentile(times, 10)) if len(times) else None,
         "planning_time_p90_s": float(np.percentile(times, 90)) if len(times) else None,
         "n_queries": int(len(times)), "wall_s": time.perf_counter() - t0,
-        "planner_cfg": (dataclasses.asdict(controller.cfg) if controller is not None
-                        and hasattr(controller, "cfg") else
-                        {} if controller is not None else dataclasses.asdict(cfg.planner)),
+        "planner_cfg": (recorded_cfg(dataclasses.asdict(controller.cfg), cfg)
+                        if controller is not None and hasattr(controller, "cfg") else
+                        {} if controller is not None
+                        else recorded_cfg(dataclasses.asdict(cfg.planner), cfg)),
         "cases": [r.__dict__ for r in rows],
     }
 
@@ -261,13 +279,14 @@ def planner_cfg_from_args(args) -> dict:
     ``planner_cfg`` (the report compares it to decide whether a stored chunk is stale)."""
     env_id = resolve_env(args.env)
     planner = _planner(args.planner)
+    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
+                  feedback=getattr(args, "feedback", None), **planner_overrides(args))
     if planner in ("cem", "collocation"):
         c = make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-        return json.loads(json.dumps(dataclasses.asdict(c.cfg)))
+        return json.loads(json.dumps(recorded_cfg(dataclasses.asdict(c.cfg), cfg)))
     if planner in BASELINES:
         return {}
-    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, **planner_overrides(args))
-    return json.loads(json.dumps(dataclasses.asdict(cfg.planner)))
+    return json.loads(json.dumps(recorded_cfg(dataclasses.asdict(cfg.planner), cfg)))
 
 
 def evaluate_from_args(args) -> dict:
@@ -281,7 +300,8 @@ def evaluate_from_args(args) -> dict:
     res = evaluate(env_id, model, planner, args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
                    progress=not args.quiet, controller=controller,
-                   first_case=args.first_case, **planner_overrides(args))
+                   first_case=args.first_case, feedback=args.feedback,
+                   **planner_overrides(args))
     res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
     return res
@@ -297,7 +317,8 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
-                  keep_observations=keep_observations, **planner_overrides(args))
+                  keep_observations=keep_observations, feedback=getattr(args, "feedback", None),
+                  **planner_overrides(args))
     single_thread()
     env = envs.make(env_id)
     try:
@@ -359,6 +380,10 @@ def add_parsers(sub) -> None:
                        help="executability tolerance of policy edges in d_avg, or 'none'")
         p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
                        help="an ELAST ablation of appendix D.2-D.5")
+        p.add_argument("--feedback", default=None, choices=["on", "off"],
+                       help="the MPC loop's execution feedback: a step that fell far short "
+                            "of the model's prediction blocks that transition for the rest "
+                            "of the episode (default: on for BlockParam8, off elsewhere)")
         for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
                            ("elite", "elite size")):
             p.add_argument(f"--cem-{name}", type=int, default=None,

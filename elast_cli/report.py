@@ -216,8 +216,8 @@ class GridStore:
         sha = bundle_sha(chunk.cell.model)
         if sha is not None and d.get("model_sha256") not in (None, sha):
             return None  # the model was retrained: stale
-        if d.get("planner_cfg") is not None and d["planner_cfg"] != expected_planner_cfg(
-                chunk.cell):
+        if d.get("planner_cfg") is not None and _recorded(d["planner_cfg"]) != _recorded(
+                expected_planner_cfg(chunk.cell)):
             return None  # the planner's defaults changed since: stale
         return d
 
@@ -236,6 +236,14 @@ class GridStore:
 
 
 _EXPECTED: dict[Cell, dict] = {}
+
+
+def _recorded(planner_cfg: dict) -> dict:
+    """A chunk's planner_cfg in today's form: a model-based planner's chunk stored before
+    the MPC loop recorded its execution feedback ran without it."""
+    if planner_cfg and "mpc_feedback" not in planner_cfg:
+        return {**planner_cfg, "mpc_feedback": None}
+    return planner_cfg
 
 
 def expected_planner_cfg(cell: Cell) -> dict:
@@ -459,6 +467,12 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "Planning times are wall-clock seconds on the machine that ran the chunk (each chunk "
         "records its host), one thread per task; on a shared machine they carry its load, so "
         "compare them within a table rather than with other runs.",
+        "",
+        "BlockParam8 runs with the MPC loop's execution feedback on, its default (`--feedback`, "
+        "docs/PLANNER.md): for every method that plans on the model (ELAST, CEM, "
+        "collocation, the stock planners) a step that fell far short of the prediction "
+        "blocks that transition for the rest of the episode; the goal-conditioned policies "
+        "have no model to correct. The other tasks run the paper's loop (feedback off).",
         "",
     ]
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from elast_ompl.feedback import FeedbackCfg, FeedbackModel
 from elast_ompl.planner.cfg import ElastCfg, env_defaults
 from elast_ompl.planner.result import PlanResult
 from elast_ompl.planner.transitions import TransitionChecker
@@ -72,6 +73,10 @@ class MPCCfg:
             r_discard of the model). Too large: replans before the plan's end is reached.
         seed: passed to ``env.reset``; each replan uses ``planner.seed + replan index``.
         keep_observations: store every observation in the result (for a GIF).
+        feedback: execution feedback (``elast_ompl.feedback``): a step that fell far short
+            of the model's prediction is remembered, its transitions get no density for
+            the rest of the episode, and the executor replans at once. None: the paper's
+            loop, which replans on the same model and may repeat the same blocked push.
     """
 
     n_replan: int = 25
@@ -84,6 +89,7 @@ class MPCCfg:
     waypoint_tol: float | None = None
     seed: int | None = 0
     keep_observations: bool = True
+    feedback: FeedbackCfg | None = None
 
     def __post_init__(self) -> None:
         if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps) < 1:
@@ -96,9 +102,11 @@ class MPCCfg:
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> MPCCfg:
-        """Appendix defaults for a short environment name (n_iter, n_replan, n_max)."""
+        """Defaults for a short environment name: the appendix's n_iter, n_replan, n_max,
+        and execution feedback where ``env_defaults`` turns it on."""
         d = env_defaults(env)
         planner = overrides.pop("planner", ElastCfg(n_iter=d.n_iter))
+        overrides.setdefault("feedback", FeedbackCfg() if d.feedback else None)
         return cls(n_replan=d.n_replan, n_max=d.n_max, planner=planner, **overrides)
 
 
@@ -115,6 +123,7 @@ class EpisodeResult:
         planning_times: seconds per plan.
         n_approximate: plans that did not reach the goal (logged as warnings).
         n_stalls: replans forced because a waypoint was not reached (``stall_steps``).
+        n_blocked: steps recorded as blocked by execution feedback (each forces a replan).
         actions: (steps, A) float32 applied actions.
         latents: (steps + 1, D) float32 encoded observations.
         observations: the observations (steps + 1 images) if kept, else empty.
@@ -131,6 +140,7 @@ class EpisodeResult:
     planning_times: list[float] = field(default_factory=list)
     n_approximate: int = 0
     n_stalls: int = 0
+    n_blocked: int = 0
     actions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     latents: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     observations: list[np.ndarray] = field(default_factory=list, repr=False)
@@ -224,6 +234,8 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     if context_image is not None:
         check_image(context_image, "context_image")
     model = model.bind_context(context_image)
+    if cfg.feedback is not None:
+        model = FeedbackModel(model, cfg.feedback)
     cal = Calibration.from_any(model.calibration)
     tol = cfg.waypoint_tol if cfg.waypoint_tol is not None else cal.r_discard
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
@@ -243,6 +255,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     on_last = 0  # steps spent targeting the last waypoint
     on_target, last_target = 0, -1  # steps spent on the same (not last) waypoint
     end_reason = "success" if res.success else ""
+    blocked_now = False  # the last step was recorded as blocked: replan
     while not end_reason:
         if res.steps >= cfg.n_max:
             end_reason = "n_max"
@@ -261,7 +274,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
             res.messages.append(f"step {res.steps}: stalled {on_target} steps before waypoint "
                                 f"{last_target} of {len(path) - 1}; replanning")
             res.n_stalls += 1
-        if path is None or since_plan >= cfg.n_replan or at_end or stalled:
+        if path is None or since_plan >= cfg.n_replan or at_end or stalled or blocked_now:
             plan = _plan(model, z_now, z_goal, cfg, planner, len(res.plans), res)
             res.plans.append(plan)
             res.plan_steps.append(res.steps)
@@ -277,9 +290,24 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         else:
             on_target = on_target + 1 if target == last_target else 1
         last_target = target
-        obs, end_reason = traj.step(env, np.clip(a, low, high), res)
+        a = np.clip(a, low, high)
+        obs, end_reason = traj.step(env, a, res)
         since_plan += 1
+        blocked_now = False
+        if cfg.feedback is not None and not end_reason:
+            blocked_now = _observe(model, z_now, a, traj.latents[-1], res)
     return traj.finish(res, end_reason, low.shape[0])
+
+
+def _observe(model: FeedbackModel, z: np.ndarray, a: np.ndarray, z_obs: np.ndarray,
+             res: EpisodeResult) -> bool:
+    """Execution feedback after one step; True (replan) when the step was blocked."""
+    if not model.observe(z, a, z_obs):
+        return False
+    res.n_blocked += 1
+    res.messages.append(f"step {res.steps}: moved far less than the model predicted; that "
+                        "transition is blocked for the rest of the episode; replanning")
+    return True
 
 
 def _choose_target(model: LatentModel, checker: TransitionChecker, z_now: np.ndarray,

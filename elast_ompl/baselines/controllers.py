@@ -22,7 +22,8 @@ import numpy as np
 
 from elast_ompl.baselines.cem import CEMCfg, cem_plan
 from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan
-from elast_ompl.mpc import EpisodeResult, MPCCfg, _encode, _Trajectory, check_image
+from elast_ompl.feedback import FeedbackModel
+from elast_ompl.mpc import EpisodeResult, MPCCfg, _encode, _observe, _Trajectory, check_image
 from elast_ompl.planner.result import PlanResult
 from elast_ompl.protocols import LatentModel
 
@@ -122,6 +123,10 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
     if context_image is not None:
         check_image(context_image, "context_image")
     model = model.bind_context(context_image)
+    planning = hasattr(controller, "plan")
+    feedback = planning and cfg.feedback is not None  # a goal policy has no model to correct
+    if feedback:
+        model = FeedbackModel(model, cfg.feedback)
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
     z_goal = _encode(model, goal_image, "goal_image")
     controller.reset()
@@ -132,7 +137,6 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=controller.name)
     traj = _Trajectory(model, obs, cfg.keep_observations)
-    planning = hasattr(controller, "plan")
     plan, pos = None, 0
     end_reason = "success" if res.success else ""
     while not end_reason:
@@ -157,5 +161,9 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
         a = np.asarray(a, np.float32)
         if not np.isfinite(a).all():
             raise FloatingPointError(f"{controller.name} produced a NaN/inf action")
-        obs, end_reason = traj.step(env, np.clip(a, low, high), res)
+        a = np.clip(a, low, high)
+        z_now = traj.latents[-1]
+        obs, end_reason = traj.step(env, a, res)
+        if feedback and not end_reason and _observe(model, z_now, a, traj.latents[-1], res):
+            plan = None  # replan on the corrected model
     return traj.finish(res, end_reason, low.shape[0])

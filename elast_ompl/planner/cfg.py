@@ -162,11 +162,14 @@ class EnvDefaults:
         n_iter: planner iterations per query (A.1.2, Table 3).
         n_replan: MPC steps between replans (A.1.2).
         n_max: environment steps before an episode fails (Table 6).
+        feedback: the MPC loop's execution feedback is on by default (``MPCCfg.feedback``;
+            ours, not the appendix's: where the model cannot know the whole scene).
     """
 
     n_iter: int
     n_replan: int
     n_max: int
+    feedback: bool = False
 
 
 # Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of
@@ -181,7 +184,10 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     # reached the goal (case 0: approximate, 5 latent units short; exact at 10000)
     "BlockAsym": EnvDefaults(n_iter=10000, n_replan=25, n_max=100),
     "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
-    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100),
+    # BlockParam8: execution feedback on (docs/MODELS.md, "BlockParam8"): the 16-d context
+    # vector cannot tell the dynamics where all eight obstacles lie, and without feedback
+    # every replan repeats the push into an obstacle the model does not see
+    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100, feedback=True),
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
     "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),

@@ -8,7 +8,7 @@ import pytest
 from elast_ompl.mpc import MPCCfg, run_episode
 from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.planner.transitions import ModelOutputError
-from elast_ompl.testing import FakeLatentModel, PointMassEnv
+from elast_ompl.testing import FakeLatentModel, PointMassEnv, PointMassWorld
 
 
 def wall_crossed(env_positions, world) -> bool:
@@ -105,3 +105,44 @@ def test_stalling_on_a_waypoint_triggers_a_replan():
     assert not res.success and res.n_stalls >= 2
     assert any("stalled" in m for m in res.messages)
     assert len(res.plans) == res.n_stalls + 1
+
+
+@pytest.mark.parametrize("planner", ["elast", "rrt"])
+def test_feedback_plans_around_a_wall_the_model_does_not_know(planner):
+    """The model believes the plane is free; the environment has the wall. The paper's loop
+    replans the same push into the wall until n_max; with execution feedback each blocked
+    step closes that direction there, and the next plans climb round the wall."""
+    from elast_ompl.feedback import FeedbackCfg
+    blind = FakeLatentModel(world=PointMassWorld(wall_top=-5.0), n_calibration=4000)
+    out = {}
+    for fb in (None, FeedbackCfg()):
+        env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6), max_steps=300)
+        cfg = MPCCfg(n_replan=25, n_max=120, planner=ElastCfg(n_iter=3000), feedback=fb,
+                     keep_observations=False)
+        res = run_episode(env, blind, env.goal_image(), cfg, planner=planner)
+        pos = np.array([env.start] + [i["pos"] for i in res.infos])
+        assert not wall_crossed(pos, env.world)
+        out[fb is not None] = res
+    assert not out[False].success and out[False].n_blocked == 0
+    assert out[True].success, out[True].messages
+    assert out[True].n_blocked >= 1
+    assert any("blocked for the rest of the episode" in m for m in out[True].messages)
+
+
+def test_feedback_replans_a_trajectory_optimiser_on_the_corrected_model():
+    from elast_ompl.baselines import run_baseline_episode
+    from elast_ompl.baselines.cem import CEMCfg
+    from elast_ompl.baselines.controllers import CEMController
+    from elast_ompl.feedback import FeedbackCfg
+    blind = FakeLatentModel(world=PointMassWorld(wall_top=-5.0), n_calibration=4000)
+    cem = CEMController(CEMCfg(horizon=15, candidates=100, elite=10, iterations=4))
+    best_y = {}
+    for fb in (None, FeedbackCfg()):
+        env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6), max_steps=300)
+        res = run_baseline_episode(env, blind, env.goal_image(), cem,
+                                   MPCCfg(n_max=120, feedback=fb, keep_observations=False))
+        best_y[fb is not None] = max(i["pos"][1] for i in res.infos)
+        if fb is not None:
+            assert res.n_blocked >= 1 and len(res.plans) >= res.n_blocked  # one replan each
+    # blind CEM pushes straight into the wall; with feedback it climbs along it
+    assert best_y[False] < -0.3 and best_y[True] > 0.0

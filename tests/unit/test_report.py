@@ -121,6 +121,27 @@ def test_a_chunk_planned_with_other_defaults_is_stale(tmp_path, monkeypatch):
     assert report.expected_planner_cfg(cem)["elite"] == 10
 
 
+def test_chunks_stored_before_feedback_was_recorded(tmp_path, monkeypatch):
+    """A model-based chunk without ``mpc_feedback`` ran without execution feedback: still
+    current where feedback is off by default, stale where it is on (BlockParam8)."""
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    store = GridStore(tmp_path / "grid")
+    for task, method, current in (("BlockS-hard", "elast", True), ("BlockS-hard", "cem", True),
+                                  ("BlockParam8", "elast", False),
+                                  ("BlockParam8", "rrt", False)):
+        cell = Cell(task, method, "", 0)
+        want = report.expected_planner_cfg(cell)
+        assert (want["mpc_feedback"] is None) == current
+        ch = chunks_of(cell, 2, 2)[0]
+        old = {k: v for k, v in want.items() if k != "mpc_feedback"}
+        store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": old})
+        assert (store.load(ch) is not None) == current
+        store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": want})
+        assert store.load(ch) is not None
+    # the goal policies have no model to correct: nothing recorded, nothing stale
+    assert report.expected_planner_cfg(Cell("BlockParam8", "gcbc", "", 0)) == {}
+
+
 def test_a_filtered_run_still_writes_the_whole_grid(tmp_path, monkeypatch):
     """--tasks/--methods/--seeds choose what runs; RESULTS.md always shows every task."""
     monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
