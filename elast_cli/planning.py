@@ -206,7 +206,8 @@ def cmd_plan(args) -> None:
                "difficulty": task.difficulty, "success": ep.success, "steps": ep.steps,
                "end_reason": ep.end_reason, "final_distance": dist,
                "planning_times_s": ep.planning_times, "n_plans": len(ep.plans),
-               "n_approximate": ep.n_approximate, "messages": ep.messages,
+               "n_approximate": ep.n_approximate, "n_stalls": ep.n_stalls,
+               "n_blocked": ep.n_blocked, "messages": ep.messages,
                "picture": str(fig), "gif": str(gif)}
     write_json(out / f"summary_{args.planner}.json", summary)
     print(f"{short_name(env_id)} {task.difficulty} seed {args.seed}, {args.planner}: "
@@ -346,6 +347,9 @@ def cmd_evaluate(args) -> None:
 def cmd_benchmark(args) -> None:
     import envs
     from elast_cli.ompl_bench import run_benchmark
+    if getattr(args, "feedback", None) is not None:
+        raise SystemExit("error: --feedback belongs to MPC episodes (elast plan, elast "
+                         "evaluate); a benchmark plans single queries, with nothing executed")
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planners = [_planner(p) for p in args.planners.split(",") if p]

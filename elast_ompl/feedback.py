@@ -10,11 +10,12 @@ density in this scene, the same kind of evidence the density model's rejection e
 
 ``BlockedMemory`` keeps such observations for one episode, and ``FeedbackModel`` wraps a
 LatentModel so that every transition z -> z' that passes within ``radius`` of a recorded
-start latent, heading within the recorded direction's cone, gets ``BLOCKED_LOG_DENSITY``
-and is predicted to go nowhere. Every planner that tests transitions with the density (ELAST
-and OMPL's stock planners, through ``TransitionChecker``) and the executor's shortcut test
-then avoid them on the next replan, which is lazy edge invalidation as in lazy roadmap
-planners, applied to a learned model; CEM's rollouts see the push stay put. The trained
+start latent, heading within the recorded direction's cone (and not starting beyond the
+record), gets ``BLOCKED_LOG_DENSITY``. Every planner that tests transitions with the density
+(ELAST and OMPL's stock planners, through ``TransitionChecker``) and the executor's shortcut
+test then avoid them on the next replan, which is lazy edge invalidation as in lazy roadmap
+planners, applied to a learned model; for CEM and collocation, which do not test the
+density, the wrapper also predicts such a push to stay put. The trained
 models themselves are not changed. The MPC loops (``elast_ompl.mpc``,
 ``elast_ompl.baselines``) use it when ``MPCCfg.feedback`` is set.
 """
@@ -40,8 +41,9 @@ class FeedbackCfg:
 
     Lengths are in units of the model's d_avg (mean latent step of the training data).
 
+    ``MPCCfg.feedback = None`` turns feedback off.
+
     Attributes:
-        enabled: keep a memory and plan around it (MPCCfg.feedback None disables it).
         min_predicted: the model's predicted step must be at least this long (shorter
             predictions carry no direction worth blocking). Too small: every hesitant step
             records a block.
@@ -54,6 +56,9 @@ class FeedbackCfg:
             is closed, and a narrow passage with it.
         cos_min: ... and whose direction is within arccos(cos_min) of the recorded one.
             0.5 blocks a 60-degree cone: sideways motion along the obstacle stays allowed.
+        past_tol: ... and which start no further than this fraction of the predicted step
+            past the recorded start, along the recorded direction: a system that got round
+            the obstacle and is beyond it may go on the same way.
         max_records: the oldest records are dropped beyond this many.
     """
 
@@ -61,18 +66,20 @@ class FeedbackCfg:
     max_progress: float = 0.3
     radius: float = 1.5
     cos_min: float = 0.5
+    past_tol: float = 0.3
     max_records: int = 64
 
     def __post_init__(self) -> None:
         if not (self.min_predicted > 0 and 0 < self.max_progress < 1 and self.radius > 0
-                and -1 < self.cos_min < 1 and self.max_records >= 1):
+                and -1 < self.cos_min < 1 and self.past_tol >= 0 and self.max_records >= 1):
             raise ValueError(
                 "FeedbackCfg needs min_predicted > 0, 0 < max_progress < 1, radius > 0, "
-                f"-1 < cos_min < 1 and max_records >= 1; got {self}")
+                f"-1 < cos_min < 1, past_tol >= 0 and max_records >= 1; got {self}")
 
 
 class BlockedMemory:
-    """Blocked-transition records of one episode: start latents and unit directions."""
+    """Blocked-transition records of one episode: start latents, unit directions and the
+    predicted step lengths."""
 
     def __init__(self, cfg: FeedbackCfg, d_avg: float, latent_dim: int):
         if not d_avg > 0:
@@ -81,13 +88,16 @@ class BlockedMemory:
         self.d_avg = float(d_avg)
         self.starts = np.zeros((0, latent_dim), np.float32)
         self.directions = np.zeros((0, latent_dim), np.float32)
+        self.lengths = np.zeros(0, np.float32)
 
     def __len__(self) -> int:
         return len(self.starts)
 
     def observe(self, z: np.ndarray, z_pred: np.ndarray, z_obs: np.ndarray) -> bool:
-        """Record the step z -> z_obs if it fell short of the prediction z_pred; True if
-        recorded."""
+        """True if the step z -> z_obs fell short of the prediction z_pred; recorded unless
+        the memory blocks that transition already (a repeated push adds no record, so it
+        cannot crowd older ones out)."""
+        z = np.asarray(z, np.float32)
         pred = np.asarray(z_pred, np.float32) - z
         length = float(np.linalg.norm(pred))
         if length < self.cfg.min_predicted * self.d_avg:
@@ -96,11 +106,15 @@ class BlockedMemory:
         progress = float(np.dot(np.asarray(z_obs, np.float32) - z, u))
         if progress >= self.cfg.max_progress * length:
             return False
-        self.starts = np.vstack([self.starts, np.asarray(z, np.float32)[None]])
+        if self.blocked(z[None], (z + pred)[None])[0]:
+            return True
+        self.starts = np.vstack([self.starts, z[None]])
         self.directions = np.vstack([self.directions, u[None].astype(np.float32)])
+        self.lengths = np.append(self.lengths, np.float32(length))
         if len(self.starts) > self.cfg.max_records:
             self.starts = self.starts[-self.cfg.max_records:]
             self.directions = self.directions[-self.cfg.max_records:]
+            self.lengths = self.lengths[-self.cfg.max_records:]
         return True
 
     def blocked(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
@@ -125,7 +139,10 @@ class BlockedMemory:
         t = np.clip(rel_d / np.maximum(d2, 1e-12), 0.0, 1.0)
         dist2 = rel2 - 2.0 * t * rel_d + t * t * d2
         near = (dist2 <= (self.cfg.radius * self.d_avg) ** 2).T  # (K, R)
-        return moving & np.any(aligned & near, axis=1)
+        # not beyond: the start is at most past_tol of the predicted step past the record
+        past = z @ self.directions.T - (s * self.directions).sum(1)[None, :]  # (K, R)
+        not_beyond = past <= self.cfg.past_tol * self.lengths[None, :]
+        return moving & np.any(aligned & near & not_beyond, axis=1)
 
 
 class FeedbackModel:
@@ -133,16 +150,20 @@ class FeedbackModel:
 
     ``observe`` compares each executed step with the wrapped model's prediction and records
     it in ``memory`` when it fell short. For the transitions a record blocks,
-    ``log_density`` is ``BLOCKED_LOG_DENSITY`` (the density-testing planners reject them)
-    and ``predict``/``rollout`` keep the latent where it is, as the system did (the
-    trajectory optimisers, which do not test the density, see the push go nowhere).
-    Everything else is the wrapped model's.
+    ``log_density`` is ``BLOCKED_LOG_DENSITY``: the planners that test the density (ELAST,
+    the stock planners, the executor's shortcut test) reject them. With ``stay_put``,
+    ``predict``/``rollout`` also keep the latent where it is, as the system did: for the
+    trajectory optimisers, which do not test the density (for the tree planners a
+    prediction that goes nowhere would pass the density test as a zero-length motion, so
+    they get the plain prediction and the density says no). Everything else is the
+    wrapped model's.
     """
 
     def __init__(self, model: LatentModel, cfg: FeedbackCfg,
-                 memory: BlockedMemory | None = None):
+                 memory: BlockedMemory | None = None, *, stay_put: bool = False):
         self._model = model
         self.cfg = cfg
+        self.stay_put = bool(stay_put)
         self.memory = memory if memory is not None else memory_for(model, cfg)
 
     def __getattr__(self, name):  # latent_dim, action_dim, calibration, encode, ...
@@ -172,7 +193,8 @@ class FeedbackModel:
 
     def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
         out = np.asarray(self._model.predict(z, a))
-        if len(self.memory) == 0 or out.ndim != 3 or out.shape[1:] != np.shape(z):
+        if (not self.stay_put or len(self.memory) == 0 or out.ndim != 3
+                or out.shape[1:] != np.shape(z)):
             return out
         z32 = np.asarray(z, np.float32)
         blocked = self.memory.blocked(z32, out.mean(axis=0).astype(np.float32))
@@ -184,7 +206,7 @@ class FeedbackModel:
     def rollout(self, z0: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """(B, D), (B, H, A) -> (B, H + 1, D) ensemble-mean rollouts of the corrected model."""
         fast = getattr(self._model, "rollout", None)
-        if len(self.memory) == 0 and fast is not None:
+        if (not self.stay_put or len(self.memory) == 0) and fast is not None:
             return np.asarray(fast(z0, actions), np.float32)
         b, h, _ = actions.shape
         out = np.empty((b, h + 1, np.shape(z0)[1]), np.float32)
@@ -195,7 +217,8 @@ class FeedbackModel:
         return out
 
     def bind_context(self, context_image: np.ndarray | None) -> "FeedbackModel":
-        return FeedbackModel(self._model.bind_context(context_image), self.cfg, self.memory)
+        return FeedbackModel(self._model.bind_context(context_image), self.cfg, self.memory,
+                             stay_put=self.stay_put)
 
 
 def memory_for(model: LatentModel, cfg: FeedbackCfg) -> BlockedMemory:

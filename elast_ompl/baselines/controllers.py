@@ -126,7 +126,7 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
     planning = hasattr(controller, "plan")
     feedback = planning and cfg.feedback is not None  # a goal policy has no model to correct
     if feedback:
-        model = FeedbackModel(model, cfg.feedback)
+        model = FeedbackModel(model, cfg.feedback, stay_put=True)  # CEM does not test density
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
     z_goal = _encode(model, goal_image, "goal_image")
     controller.reset()

@@ -67,6 +67,9 @@ def test_cli_errors_are_clear(tmp_path):
     r = subprocess.run(elast + ["evaluate", "BlockAsym", "--model", str(ROOT / "models" / "BlockS"),
                                 "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode != 0 and "not for elast/BlockAsym-v0" in (r.stderr + r.stdout)
+    r = subprocess.run(elast + ["benchmark", "BlockS", "--feedback", "on", "--out", "b"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode != 0 and "--feedback belongs to MPC episodes" in (r.stderr + r.stdout)
 
 
 @pytest.mark.parametrize("extra", [

@@ -33,11 +33,20 @@ def test_a_record_blocks_aligned_transitions_near_it_only():
     m = memory(radius=1.0, cos_min=0.5)
     z = np.zeros(D, np.float32)
     m.observe(z, z + 2 * E0, z)
-    starts = np.stack([z, z, z, z, z + 3 * E1, z - 0.8 * E0, z])
-    ends = starts + np.stack([E0, -E0, E1, (E0 + E1) / 2, E0, 2 * E0, 0 * E0])
+    starts = np.stack([z, z, z, z, z + 3 * E1, z - 0.8 * E0, z, z + 0.5 * E0, z + 0.7 * E0])
+    ends = starts + np.stack([E0, -E0, E1, (E0 + E1) / 2, E0, 2 * E0, 0 * E0, E0, E0])
     got = m.blocked(starts, ends)
-    # same way; back; sideways; 45 degrees; far away; crossing the record from behind; no move
-    assert got.tolist() == [True, False, False, True, False, True, False]
+    # same way; back; sideways; 45 degrees; far away; crossing the record from behind; no
+    # move; pressed against the obstacle (0.5 of the 2-long prediction: not past 0.3 * 2 =
+    # 0.6); beyond it (got round: free to go on)
+    assert got.tolist() == [True, False, False, True, False, True, False, True, False]
+
+
+def test_a_repeated_push_adds_no_record():
+    m = memory()
+    z = np.zeros(D, np.float32)
+    assert m.observe(z, z + E0, z) and m.observe(z + 0.01 * E1, z + E0, z)
+    assert len(m) == 1  # still reported (the executor replans), not stored twice
 
 
 def test_old_records_are_dropped():
@@ -57,7 +66,7 @@ def test_bad_settings_are_refused():
 
 def test_the_wrapped_model_says_no_to_blocked_transitions():
     model = FakeLatentModel(n_calibration=2000, world=PointMassWorld(wall_top=-5.0))
-    fb = FeedbackModel(model, FeedbackCfg())
+    fb = FeedbackModel(model, FeedbackCfg(), stay_put=True)
     assert fb.latent_dim == model.latent_dim and fb.calibration is model.calibration
     z = model.embed(np.array([[0.0, 0.0]]))
     a = np.array([[1.0, 0.0]], np.float32)
@@ -74,7 +83,12 @@ def test_the_wrapped_model_says_no_to_blocked_transitions():
     z_up = model.predict(z, up).mean(0)
     assert fb.log_density(z, z_up)[0] == pytest.approx(model.log_density(z, z_up)[0])
     # a rebound model shares the episode's memory
-    assert fb.bind_context(None).memory is fb.memory
+    assert fb.bind_context(None).memory is fb.memory and fb.bind_context(None).stay_put
+    # for the tree planners the push keeps its prediction and only the density says no:
+    # a prediction that stays put would pass their density test as a zero-length motion
+    tree = FeedbackModel(model, FeedbackCfg(), fb.memory)
+    np.testing.assert_allclose(tree.predict(z, a), before)
+    assert tree.log_density(z, before.mean(0))[0] == BLOCKED_LOG_DENSITY
 
 
 def test_env_defaults_turn_feedback_on_for_blockparam8_only():

@@ -140,6 +140,13 @@ def test_chunks_stored_before_feedback_was_recorded(tmp_path, monkeypatch):
         assert store.load(ch) is not None
     # the goal policies have no model to correct: nothing recorded, nothing stale
     assert report.expected_planner_cfg(Cell("BlockParam8", "gcbc", "", 0)) == {}
+    # the command-line override is what a chunk records
+    from elast_cli.planning import planner_cfg_from_args
+    for flag, on in (("off", False), ("on", True)):
+        for planner in ("elast", "cem"):
+            args = build_parser().parse_args(["evaluate", "BlockParam8", "--planner", planner,
+                                              "--feedback", flag])
+            assert (planner_cfg_from_args(args)["mpc_feedback"] is not None) == on
 
 
 def test_a_filtered_run_still_writes_the_whole_grid(tmp_path, monkeypatch):
