@@ -10,8 +10,7 @@ density in this scene, the same kind of evidence the density model's rejection e
 
 ``BlockedMemory`` keeps such observations for one episode, and ``FeedbackModel`` wraps a
 LatentModel so that every transition z -> z' that passes within ``radius`` of a recorded
-start latent, heading within the recorded direction's cone (and not starting beyond the
-record), gets ``BLOCKED_LOG_DENSITY``. Every planner that tests transitions with the density
+start latent, heading within the recorded direction's cone, gets ``BLOCKED_LOG_DENSITY``. Every planner that tests transitions with the density
 (ELAST and OMPL's stock planners, through ``TransitionChecker``) and the executor's shortcut
 test then avoid them on the next replan, which is lazy edge invalidation as in lazy roadmap
 planners, applied to a learned model; for CEM and collocation, which do not test the
@@ -56,30 +55,27 @@ class FeedbackCfg:
             is closed, and a narrow passage with it.
         cos_min: ... and whose direction is within arccos(cos_min) of the recorded one.
             0.5 blocks a 60-degree cone: sideways motion along the obstacle stays allowed.
-        past_tol: ... and which start no further than this fraction of the predicted step
-            past the recorded start, along the recorded direction: a system that got round
-            the obstacle and is beyond it may go on the same way.
-        max_records: the oldest records are dropped beyond this many.
+        max_records: the oldest records are dropped beyond this many. Every blocked step
+            is recorded, a repeated push too: the latents of a block pressed against a face
+            scatter, and each record widens the blocked patch along it.
     """
 
     min_predicted: float = 0.5
     max_progress: float = 0.3
     radius: float = 1.5
     cos_min: float = 0.5
-    past_tol: float = 0.3
-    max_records: int = 64
+    max_records: int = 128
 
     def __post_init__(self) -> None:
         if not (self.min_predicted > 0 and 0 < self.max_progress < 1 and self.radius > 0
-                and -1 < self.cos_min < 1 and self.past_tol >= 0 and self.max_records >= 1):
+                and -1 < self.cos_min < 1 and self.max_records >= 1):
             raise ValueError(
                 "FeedbackCfg needs min_predicted > 0, 0 < max_progress < 1, radius > 0, "
-                f"-1 < cos_min < 1, past_tol >= 0 and max_records >= 1; got {self}")
+                f"-1 < cos_min < 1 and max_records >= 1; got {self}")
 
 
 class BlockedMemory:
-    """Blocked-transition records of one episode: start latents, unit directions and the
-    predicted step lengths."""
+    """Blocked-transition records of one episode: start latents and unit directions."""
 
     def __init__(self, cfg: FeedbackCfg, d_avg: float, latent_dim: int):
         if not d_avg > 0:
@@ -88,15 +84,13 @@ class BlockedMemory:
         self.d_avg = float(d_avg)
         self.starts = np.zeros((0, latent_dim), np.float32)
         self.directions = np.zeros((0, latent_dim), np.float32)
-        self.lengths = np.zeros(0, np.float32)
 
     def __len__(self) -> int:
         return len(self.starts)
 
     def observe(self, z: np.ndarray, z_pred: np.ndarray, z_obs: np.ndarray) -> bool:
-        """True if the step z -> z_obs fell short of the prediction z_pred; recorded unless
-        the memory blocks that transition already (a repeated push adds no record, so it
-        cannot crowd older ones out)."""
+        """Record the step z -> z_obs if it fell short of the prediction z_pred; True if
+        recorded."""
         z = np.asarray(z, np.float32)
         pred = np.asarray(z_pred, np.float32) - z
         length = float(np.linalg.norm(pred))
@@ -106,15 +100,11 @@ class BlockedMemory:
         progress = float(np.dot(np.asarray(z_obs, np.float32) - z, u))
         if progress >= self.cfg.max_progress * length:
             return False
-        if self.blocked(z[None], (z + pred)[None])[0]:
-            return True
         self.starts = np.vstack([self.starts, z[None]])
         self.directions = np.vstack([self.directions, u[None].astype(np.float32)])
-        self.lengths = np.append(self.lengths, np.float32(length))
         if len(self.starts) > self.cfg.max_records:
             self.starts = self.starts[-self.cfg.max_records:]
             self.directions = self.directions[-self.cfg.max_records:]
-            self.lengths = self.lengths[-self.cfg.max_records:]
         return True
 
     def blocked(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
@@ -139,10 +129,10 @@ class BlockedMemory:
         t = np.clip(rel_d / np.maximum(d2, 1e-12), 0.0, 1.0)
         dist2 = rel2 - 2.0 * t * rel_d + t * t * d2
         near = (dist2 <= (self.cfg.radius * self.d_avg) ** 2).T  # (K, R)
-        # not beyond: the start is at most past_tol of the predicted step past the record
-        past = z @ self.directions.T - (s * self.directions).sum(1)[None, :]  # (K, R)
-        not_beyond = past <= self.cfg.past_tol * self.lengths[None, :]
-        return moving & np.any(aligned & near & not_beyond, axis=1)
+        # A start just beyond the record (along its direction) is blocked too: the latents
+        # of a block pressed against a face scatter along it (a variant sparing such starts
+        # did worse on validation cases, docs/PLANNER.md).
+        return moving & np.any(aligned & near, axis=1)
 
 
 class FeedbackModel:

@@ -33,24 +33,18 @@ def test_a_record_blocks_aligned_transitions_near_it_only():
     m = memory(radius=1.0, cos_min=0.5)
     z = np.zeros(D, np.float32)
     m.observe(z, z + 2 * E0, z)
-    starts = np.stack([z, z, z, z, z + 3 * E1, z - 0.8 * E0, z, z + 0.5 * E0, z + 0.7 * E0])
+    starts = np.stack([z, z, z, z, z + 3 * E1, z - 0.8 * E0, z, z + 0.5 * E0, z + 1.2 * E0])
     ends = starts + np.stack([E0, -E0, E1, (E0 + E1) / 2, E0, 2 * E0, 0 * E0, E0, E0])
     got = m.blocked(starts, ends)
     # same way; back; sideways; 45 degrees; far away; crossing the record from behind; no
-    # move; pressed against the obstacle (0.5 of the 2-long prediction: not past 0.3 * 2 =
-    # 0.6); beyond it (got round: free to go on)
+    # move; from just beyond the record (a pressed block's latents scatter); from further
+    # than the radius beyond it
     assert got.tolist() == [True, False, False, True, False, True, False, True, False]
-
-
-def test_a_repeated_push_adds_no_record():
-    m = memory()
-    z = np.zeros(D, np.float32)
-    assert m.observe(z, z + E0, z) and m.observe(z + 0.01 * E1, z + E0, z)
-    assert len(m) == 1  # still reported (the executor replans), not stored twice
 
 
 def test_old_records_are_dropped():
     m = memory(max_records=2)
+    assert FeedbackCfg().max_records == 128
     z = np.zeros(D, np.float32)
     for k in range(3):
         m.observe(z + k * E1 * 10, z + k * E1 * 10 + E0, z + k * E1 * 10)
