@@ -151,11 +151,16 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
                           keep_observations=keep_observations, **extra)
 
 
-def recorded_cfg(planner_cfg: dict, mpc) -> dict:
-    """A model-based planner's recorded ``planner_cfg``: its own config plus the MPC loop's
-    execution feedback (``mpc_feedback``: the FeedbackCfg fields, or None when off)."""
+def recorded_cfg(controller, mpc) -> dict:
+    """The ``planner_cfg`` a chunk records: a model-based planner's own config (the
+    baseline ``controller``'s, else ELAST's / the stock planners' ``mpc.planner``) plus the
+    MPC loop's execution feedback (``mpc_feedback``: the FeedbackCfg fields, or None when
+    off); {} for a goal-conditioned policy (no config of its own, no model to correct)."""
+    if controller is not None and not hasattr(controller, "cfg"):
+        return {}
+    own = dataclasses.asdict(controller.cfg if controller is not None else mpc.planner)
     fb = None if mpc.feedback is None else dataclasses.asdict(mpc.feedback)
-    return {**planner_cfg, "mpc_feedback": fb}
+    return {**own, "mpc_feedback": fb}
 
 
 def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None,
@@ -261,10 +266,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "planning_time_p10_s": float(np.percentile(times, 10)) if len(times) else None,
         "planning_time_p90_s": float(np.percentile(times, 90)) if len(times) else None,
         "n_queries": int(len(times)), "wall_s": time.perf_counter() - t0,
-        "planner_cfg": (recorded_cfg(dataclasses.asdict(controller.cfg), cfg)
-                        if controller is not None and hasattr(controller, "cfg") else
-                        {} if controller is not None
-                        else recorded_cfg(dataclasses.asdict(cfg.planner), cfg)),
+        "planner_cfg": recorded_cfg(controller, cfg),
         "cases": [r.__dict__ for r in rows],
     }
 
@@ -282,12 +284,11 @@ def planner_cfg_from_args(args) -> dict:
     planner = _planner(args.planner)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
                   feedback=getattr(args, "feedback", None), **planner_overrides(args))
-    if planner in ("cem", "collocation"):
-        c = make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-        return json.loads(json.dumps(recorded_cfg(dataclasses.asdict(c.cfg), cfg)))
-    if planner in BASELINES:
-        return {}
-    return json.loads(json.dumps(recorded_cfg(dataclasses.asdict(cfg.planner), cfg)))
+    if planner in BASELINES and planner not in ("cem", "collocation"):
+        return {}  # a goal policy: nothing to load for that answer
+    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
+                  if planner in BASELINES else None)
+    return json.loads(json.dumps(recorded_cfg(controller, cfg)))
 
 
 def evaluate_from_args(args) -> dict:

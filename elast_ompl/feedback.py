@@ -10,13 +10,13 @@ density in this scene, the same kind of evidence the density model's rejection e
 
 ``BlockedMemory`` keeps such observations for one episode, and ``FeedbackModel`` wraps a
 LatentModel so that every transition z -> z' that passes within ``radius`` of a recorded
-start latent, heading within the recorded direction's cone, gets ``BLOCKED_LOG_DENSITY``. Every planner that tests transitions with the density
-(ELAST and OMPL's stock planners, through ``TransitionChecker``) and the executor's shortcut
-test then avoid them on the next replan, which is lazy edge invalidation as in lazy roadmap
-planners, applied to a learned model; for CEM and collocation, which do not test the
-density, the wrapper also predicts such a push to stay put. The trained
-models themselves are not changed. The MPC loops (``elast_ompl.mpc``,
-``elast_ompl.baselines``) use it when ``MPCCfg.feedback`` is set.
+start latent, heading within the recorded direction's cone, gets ``BLOCKED_LOG_DENSITY``.
+Every planner that tests transitions with the density (ELAST and OMPL's stock planners,
+through ``TransitionChecker``) and the executor's shortcut test then avoid them on the next
+replan, which is lazy edge invalidation as in lazy roadmap planners, applied to a learned
+model; for CEM and collocation, which do not test the density, the wrapper also predicts
+such a push to stay put. The trained models themselves are not changed. The MPC loops
+(``elast_ompl.mpc``, ``elast_ompl.baselines``) use it when ``MPCCfg.feedback`` is set.
 """
 
 from __future__ import annotations
