@@ -71,6 +71,22 @@ def quiet_ompl(level: str = "warn") -> None:
     ou.setLogLevel(levels[level])
 
 
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's global seed generator, from which every OMPL random generator created
+    afterwards (a stock planner's, its samplers') takes its seed.
+
+    OMPL rejects 0, so ``seed`` maps to ``seed mod (2**32 - 1) + 1``. OMPL prints an error
+    when seeded after its first generator exists (it still reseeds, and the generators
+    created afterwards follow the new seed); that message is silenced here.
+    """
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed) % (2**32 - 1) + 1)
+    finally:
+        ou.setLogLevel(level)
+
+
 def make_planner(name: str, si: oc.SpaceInformation, model: LatentModel | None = None,
                  cfg: ElastCfg | None = None) -> ob.Planner:
     """A planner for the latent problem: "elast" (needs ``model``), "rrt", "est", "kpiece1".
@@ -156,6 +172,11 @@ class LatentProblem:
         self._check_open()
         if isinstance(planner, str):
             self.planner_name = planner.lower()
+            if self.planner_name != "elast":
+                # a stock planner draws its generators (its own, its samplers' at setup)
+                # from OMPL's global seed: the same cfg.seed gives the same plan under an
+                # iteration budget
+                seed_ompl(self.cfg.seed)
             planner = make_planner(planner, self.si, self.model, self.cfg)
         else:
             self.planner_name = planner.getName().lower()

@@ -91,7 +91,8 @@ class ElastCfg:
             cell ranges per query. Too small: many false candidates per cell when the
             latent manifold has more dimensions than the grid.
         seed: seed of the planner's own random generator. Same seed, same model and same
-            number of completed iterations: the same plan.
+            number of completed iterations: the same plan. The stock planners built by
+            name in a LatentProblem are seeded from it too (``seed_ompl``).
     """
 
     n_iter: int = 5000

@@ -11,10 +11,10 @@ from elast_ompl.problem import PLANNER_NAMES, build_problem, make_planner, plan_
 
 @pytest.mark.parametrize("name", ["rrt", "est", "kpiece1"])
 def test_stock_planner_goes_around_the_wall(fake, query, name):
-    # OMPL's own RNG is unseeded: KPIECE1 missed the goal within 20000 propagations in
-    # about 1 run of 5; a larger budget (it stops at the first exact solution) keeps the
-    # assertion without the flake
-    res = plan_with(name, fake, *query, ElastCfg(n_iter=60000), time_limit=10.0)
+    # seeded (cfg.seed 0): the run is the same every time. Over seeds 0-19 EST missed the
+    # goal within 60000 propagations once, KPIECE1 once in seeds 0-5; the budget is large
+    # because they stop at the first exact solution
+    res = plan_with(name, fake, *query, ElastCfg(n_iter=60000), time_limit=30.0)
     assert res.exact, res.summary()
     assert res.planner == name and res.n_iter_done > 0 and res.n_nodes > 1
     assert fake.wall_crossings(res.latents) == 0
@@ -25,13 +25,23 @@ def test_stock_planner_goes_around_the_wall(fake, query, name):
     assert np.all(fake.log_density(res.latents[:-1], res.latents[1:]) >= thr)
 
 
+@pytest.mark.parametrize("name", ["est", "kpiece1"])
+def test_stock_planner_is_reproducible_from_the_seed(fake, query, name):
+    """cfg.seed seeds OMPL's generators: same seed, same plan; another seed, another tree."""
+    def run(seed):
+        return plan_with(name, fake, *query, ElastCfg(n_iter=1500, seed=seed))
+    a, b, c = run(3), run(3), run(4)
+    assert np.array_equal(a.latents, b.latents) and a.n_nodes == b.n_nodes
+    assert not (np.array_equal(a.latents, c.latents) and a.n_nodes == c.n_nodes)
+
+
 def test_without_rejection_rrt_is_free_to_cross(fake, query):
     """The wall is enforced by the propagator's rejection alone: turning it off lets RRT
     through (a crossing is then overwhelmingly likely within a few seeds)."""
     crossed = 0
-    for _ in range(3):
-        res = plan_with("rrt", fake, *query, ElastCfg(n_iter=20000, use_rejection=False),
-                        time_limit=5.0)
+    for seed in range(3):
+        res = plan_with("rrt", fake, *query,
+                        ElastCfg(n_iter=20000, use_rejection=False, seed=seed), time_limit=5.0)
         crossed += fake.wall_crossings(res.latents)
     assert crossed > 0
 
