@@ -26,7 +26,7 @@ def cmd_collect(args) -> None:
 
 def cmd_train(args) -> None:
     import envs
-    from training import as_training_data, profile, train
+    from training import BundleError, as_training_data, profile, train
     env_id = resolve_env(args.env)
     try:
         ds = envs.load_dataset(args.data, env_id)
@@ -35,8 +35,11 @@ def cmd_train(args) -> None:
     data = as_training_data(ds)
     cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
                   use_context=data.has_context, env_id=env_id)
-    r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
-              threads=args.threads)
+    try:
+        r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
+                  threads=args.threads, reuse_representation=args.reuse_representation)
+    except BundleError as e:
+        raise SystemExit(f"error: {e}") from None
     per = ", ".join(f"{k} {v:.0f} s" for k, v in r.stage_seconds.items())
     print(f"trained {env_id} ({cfg.profile}, {cfg.encoder_kind}, seed {cfg.seed}) -> "
           f"{args.out}: {per}")
@@ -118,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cpc (ELAST) or a beta-VAE ablation (appendix D.1)")
     t.add_argument("--threads", type=int, default=None)
     t.add_argument("--overwrite", action="store_true")
+    t.add_argument("--reuse-representation", metavar="BUNDLE", default=None,
+                   help="take the context AE and encoder of BUNDLE (same dataset, same "
+                   "representation config) and train only the latents' models; --out may "
+                   "be BUNDLE itself with --overwrite")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 

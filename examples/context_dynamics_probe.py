@@ -6,8 +6,10 @@ which context input, on layouts it has not seen.
 Encodes the episodes of the first ``--shards`` shards with the bundle's encoder (frozen),
 splits them by layout (a fifth of the layouts held out), and fits one-step MLPs
 z, a[, context] -> z' - z of the bundle's size (4 x 64, 20000 Adam steps of 64) with
-three context inputs: none, the bundle's 16-d context-AE vector, and the true obstacle
-parameters (8 rectangles x 5 numbers, in the layout's own order). It prints the one-step
+four context inputs: none, the bundle's 16-d context-AE vector, the true obstacle
+parameters (8 rectangles x 5 numbers, in the layout's own order), and the context image's
+window around the block (``training.models.ContextGlimpse``, half width 8 px, its locator
+fitted here on the training layouts' images: what ``context_glimpse`` gives the heads). It prints the one-step
 error over d_avg on free transitions (the block moved at least half as far as commanded)
 and on blocked ones, for the training layouts and for the held-out layouts.
 
@@ -30,6 +32,7 @@ import torch.nn as nn
 
 import envs
 from training import load_bundle
+from training.models import ContextGlimpse
 
 
 def main() -> None:
@@ -52,7 +55,8 @@ def main() -> None:
     ctx_images, ctx_params = ctx["context_images"], ctx["context_params"]
 
     t0 = time.perf_counter()
-    z_eps, a_eps, blocked_eps, layout = [], [], [], []
+    z_eps, a_eps, blocked_eps, layout, pix_eps = [], [], [], [], []
+    glimpse = ContextGlimpse(model.latent_dim, radius=8, stride=2)
     for k in range(args.shards):
         s = np.load(data / f"shard_{k:05d}.npz")
         for ci in np.unique(s["context_index"]):
@@ -67,8 +71,10 @@ def main() -> None:
             blocked_eps.append(moved < 0.5 * max_step * np.linalg.norm(np.clip(acts, -1, 1),
                                                                        axis=-1))
             layout.append(np.full(n, ci))
-    z_eps, a_eps, blocked_eps, layout = map(np.concatenate,
-                                            (z_eps, a_eps, blocked_eps, layout))
+            pix_eps.append(glimpse.agent_pixels(obs.reshape(-1, *obs.shape[2:]),
+                                                ctx_images[ci])[0].reshape(n, t1, 2))
+    z_eps, a_eps, blocked_eps, layout, pix_eps = map(
+        np.concatenate, (z_eps, a_eps, blocked_eps, layout, pix_eps))
     n, t1, d = z_eps.shape
     d_avg = model.calibration.d_avg
     print(f"{args.model}: {n} episodes of {len(np.unique(layout))} layouts encoded in "
@@ -80,18 +86,25 @@ def main() -> None:
     layouts = np.unique(layout)
     held = np.isin(layout, rng.choice(layouts, len(layouts) // 5, replace=False))
 
+    rms = glimpse.fit(z_eps[~held].reshape(-1, d), pix_eps[~held].reshape(-1, 2))
+    grey = glimpse.padded_grey(ctx_images)
+    print(f"  glimpse locator (training layouts): rms {rms:.2f} px")
+
     def split(sel):
         z0 = z_eps[sel, :-1].reshape(-1, d)
+        lay = np.repeat(layout[sel], t1 - 1)
         return {"z": torch.from_numpy(z0),
+                "window": torch.from_numpy(glimpse.features(z0, grey, lay)),
                 "dz": torch.from_numpy(z_eps[sel, 1:].reshape(-1, d) - z0),
                 "a": torch.from_numpy(a_eps[sel].reshape(-1, a_eps.shape[-1]).astype(np.float32)),
                 "layout": torch.from_numpy(np.repeat(layout[sel], t1 - 1)),
                 "blocked": torch.from_numpy(blocked_eps[sel].reshape(-1))}
     parts = {"training layouts": split(~held), "held-out layouts": split(held)}
 
-    def fit(name: str, table: np.ndarray | None) -> None:
+    def fit(name: str, table: np.ndarray | None, window: bool = False) -> None:
         tab = None if table is None else torch.from_numpy(table.astype(np.float32))
-        width = d + a_eps.shape[-1] + (0 if tab is None else tab.shape[1])
+        width = (d + a_eps.shape[-1] + (0 if tab is None else tab.shape[1])
+                 + (glimpse.n_features if window else 0))
         layers: list[nn.Module] = []
         for _ in range(4):
             layers += [nn.Linear(width, 64), nn.LeakyReLU()]
@@ -103,6 +116,8 @@ def main() -> None:
             x = [part["z"][idx], part["a"][idx]]
             if tab is not None:
                 x.append(tab[part["layout"][idx]])
+            if window:
+                x.append(part["window"][idx])
             return net(torch.cat(x, 1))
         tr = parts["training layouts"]
         for _ in range(args.iterations):
@@ -124,6 +139,7 @@ def main() -> None:
     fit("no context", None)
     fit("context-AE vector (the bundle's)", ae_vec)
     fit("true obstacle parameters", ctx_params)
+    fit("context-AE vector + window at z", ae_vec, window=True)
 
 
 if __name__ == "__main__":

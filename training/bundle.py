@@ -28,6 +28,7 @@ from training.config import TrainCfg
 from training.fit import atomic_torch_save
 from training.models import (
     ContextAE,
+    ContextGlimpse,
     CPCEncoder,
     DynamicsEnsemble,
     ImageNormaliser,
@@ -68,9 +69,17 @@ def build_modules(cfg: TrainCfg, *, action_dim: int, mean_image: np.ndarray,
         m["encoder"] = VAEEncoder(cfg.vae, in_ch, action_dim, ctx_dim)
     else:
         raise ValueError(f"unknown encoder_kind {cfg.encoder_kind!r}: use cpc, vae or vae_dyn")
-    m["ensemble"] = DynamicsEnsemble(cfg.ensemble, d, action_dim, ctx_dim, cfg.seed)
-    m["density"] = TransitionDensity(cfg.density, d, ctx_dim, step_mean, step_std)
-    m["policy"] = Policy(cfg.policy, d, action_dim, ctx_dim)
+    # the heads' context: the context vector, plus the context image's window at z
+    head_ctx = ctx_dim
+    if cfg.context_glimpse > 0:
+        if not has_ctx:
+            raise ValueError("context_glimpse needs a parameterised environment (a context "
+                             "image); set it to 0 for this dataset")
+        m["glimpse"] = ContextGlimpse(d, cfg.context_glimpse, cfg.glimpse_stride)
+        head_ctx += m["glimpse"].n_features
+    m["ensemble"] = DynamicsEnsemble(cfg.ensemble, d, action_dim, head_ctx, cfg.seed)
+    m["density"] = TransitionDensity(cfg.density, d, head_ctx, step_mean, step_std)
+    m["policy"] = Policy(cfg.policy, d, action_dim, head_ctx)
     return m
 
 
@@ -86,7 +95,8 @@ def runtime_from_modules(m: dict, cfg: TrainCfg, env_id: str, action_low, action
         step_mean=m["density"].step_mean.numpy(), noise_std=m["density"].noise_std.numpy(),
         action_low=action_low, action_high=action_high, calibration=calibration,
         context_ae=m.get("context_ae"), context_normaliser=m.get("context_normaliser"),
-        encoder_kind=cfg.encoder_kind, encoder_context=cfg.encoder_context)
+        encoder_kind=cfg.encoder_kind, encoder_context=cfg.encoder_context,
+        glimpse=m.get("glimpse"))
 
 
 def _sha256(path: Path) -> str:
@@ -105,7 +115,11 @@ def _write_json(path: Path, obj) -> None:
 
 def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, env_id: str,
                  action_low, action_high, fingerprint: dict | None,
-                 stage_seconds: dict | None = None, final_metrics: dict | None = None) -> None:
+                 stage_seconds: dict | None = None, final_metrics: dict | None = None,
+                 same_representation_as: list[str] | None = None) -> None:
+    """Write a bundle; ``same_representation_as``: the weights sha256 of the bundles whose
+    context AE and encoder this one reused (``--reuse-representation``): a baseline
+    trained beside one of them reads the same latents from this one."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"
@@ -123,6 +137,7 @@ def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, 
         "has_context": "context_ae" in m, "modules": sorted(m),
         "weights_sha256": _sha256(weights),
         "stage_seconds": stage_seconds or {}, "final_metrics": final_metrics or {},
+        "same_representation_as": list(same_representation_as or []),
     })
 
 

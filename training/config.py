@@ -122,6 +122,12 @@ class TrainCfg:
     #: so the latent cannot depend on the layout and the context reaches the models through
     #: the context-AE vector alone (docs/MODELS.md, BlockParam8).
     encoder_context: str = "concat"
+    #: half width in pixels of the context-image window the dynamics, density and policy
+    #: also read, centred on the agent as located from z (``ContextGlimpse``); 0: none.
+    #: Parameterised environments only.
+    context_glimpse: int = 0
+    #: every this-many pixels of that window are read.
+    glimpse_stride: int = 2
     encoder: EncoderCfg = field(default_factory=EncoderCfg)
     ensemble: EnsembleCfg = field(default_factory=EnsembleCfg)
     density: DensityCfg = field(default_factory=DensityCfg)
@@ -158,9 +164,12 @@ class TrainCfg:
 #: obstacles): with the image and context image stacked, the CPC latent of the same block
 #: position differs from layout to layout and the one-step dynamics error was 0.48 d_avg
 #: (BlockParam: 0.17) whatever the context input of the dynamics; the difference image
-#: makes the latent layout-free. Measured in docs/MODELS.md ("BlockParam8").
+#: makes the latent layout-free. But the 16-d context vector still cannot say where eight
+#: obstacles lie (held-out-layout blocked-step error 0.48 d_avg against 0.54 without it),
+#: so the heads also read the context image's window around the block
+#: (``context_glimpse``). Measured in docs/MODELS.md ("BlockParam8").
 ENV_TRAIN_OVERRIDES: dict[str, dict] = {
-    "elast/BlockParam8-v0": {"encoder_context": "difference"},
+    "elast/BlockParam8-v0": {"encoder_context": "difference", "context_glimpse": 8},
 }
 
 

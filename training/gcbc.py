@@ -323,7 +323,9 @@ def load_goal_policy(bundle_dir: str | Path, kind: str,
     if not weights.exists() or _sha256(weights) != conf["weights_sha256"]:
         raise BundleError(f"{weights} is missing or does not match config.json (checksum); "
                           f"the baseline is corrupt: retrain it with `{command} --overwrite`")
-    if conf["parent_weights_sha256"] != parent["weights_sha256"]:
+    # a bundle retrained with --reuse-representation keeps the latents the baseline saw
+    same = {parent["weights_sha256"], *parent.get("same_representation_as", [])}
+    if conf["parent_weights_sha256"] not in same:
         raise BundleError(
             f"the {kind} baseline in {out} was trained beside another model (bundle weights "
             f"{conf['parent_weights_sha256'][:12]}), not the one now at {bundle_dir} "

@@ -19,8 +19,8 @@ from training.nets import MLP, ConvDecoder, ConvEncoder, EnsembleMLP
 
 __all__ = [
     "encoder_input", "encoder_channels", "ENCODER_CONTEXT_MODES",
-    "ImageNormaliser", "CPCEncoder", "VAEEncoder", "ContextAE", "DynamicsEnsemble",
-    "TransitionDensity", "Policy", "GCBCPolicy", "VisualGCBCPolicy",
+    "ImageNormaliser", "CPCEncoder", "VAEEncoder", "ContextAE", "ContextGlimpse",
+    "DynamicsEnsemble", "TransitionDensity", "Policy", "GCBCPolicy", "VisualGCBCPolicy",
 ]
 
 
@@ -153,6 +153,90 @@ class ContextAE(nn.Module):
     def loss(self, x: torch.Tensor):
         recon = (self.dec(self.enc(x)) - x).pow(2).sum((1, 2, 3)).mean()
         return recon, {"recon": recon.item()}
+
+
+class ContextGlimpse(nn.Module):
+    """A window of the context image around the agent, read at a latent state.
+
+    The 16-d context-AE vector cannot say where eight obstacles lie precisely enough for
+    the dynamics to learn contact (docs/MODELS.md, "BlockParam8"); what decides whether a
+    step is blocked is the scene next to the agent. This module gives the dynamics,
+    density and policy that neighbourhood: the context image's grey levels in a square
+    window of half width ``radius`` pixels (every ``stride``-th pixel) centred on the
+    agent's pixel position, outside the image reading 0 (as dark as a wall).
+
+    Where the agent is comes from the latent, by a linear map ``z -> (col, row)`` fitted
+    once after the encoder (``fit``) to the centroid of the pixels where each training
+    image differs from its context image: the agent is all that differs, so the targets
+    come from the images alone, no simulator state. The window is a step function of z:
+    gradients do not flow through it (collocation's dynamics gradients treat it as a
+    constant input).
+    """
+
+    #: a pixel counts as the agent's when image and context image differ by more than
+    #: this (sum of absolute RGB differences, 0-765)
+    DIFF_THRESHOLD = 60
+
+    def __init__(self, latent_dim: int, radius: int, stride: int = 2, image_size: int = 64):
+        super().__init__()
+        if radius < 1 or stride < 1:
+            raise ValueError(f"ContextGlimpse needs radius >= 1 and stride >= 1, got "
+                             f"{radius}, {stride}")
+        self.radius, self.stride, self.image_size = int(radius), int(stride), int(image_size)
+        self.register_buffer("weight", torch.zeros(latent_dim + 1, 2))
+        off = np.arange(-self.radius, self.radius + 1, self.stride)
+        self._off = off
+        self.n_features = len(off) ** 2
+
+    # --- the locator ----------------------------------------------------------------
+    @classmethod
+    def agent_pixels(cls, images: np.ndarray, context: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centroids (N, 2) as (col, row) of the pixels where ``images`` (N, H, W, 3) uint8
+        differ from ``context`` ((H, W, 3) or (N, H, W, 3)), and (N,) bool: any such pixel."""
+        diff = np.abs(images.astype(np.int16) - context.astype(np.int16)).sum(-1)
+        w = (diff > cls.DIFF_THRESHOLD).astype(np.float32)  # (N, H, W)
+        mass = w.sum((1, 2))
+        h, wd = w.shape[1:]
+        col = (w.sum(1) * np.arange(wd, dtype=np.float32)).sum(1)
+        row = (w.sum(2) * np.arange(h, dtype=np.float32)).sum(1)
+        ok = mass > 0
+        out = np.zeros((len(w), 2), np.float32)
+        out[ok] = np.stack([col[ok], row[ok]], 1) / mass[ok, None]
+        return out, ok
+
+    def fit(self, z: np.ndarray, pixels: np.ndarray) -> float:
+        """Least-squares locator z -> pixel (col, row); returns its rms error in pixels."""
+        a = np.concatenate([z, np.ones((len(z), 1), z.dtype)], 1).astype(np.float64)
+        w, *_ = np.linalg.lstsq(a, pixels.astype(np.float64), rcond=None)
+        self.weight.copy_(torch.from_numpy(w.astype(np.float32)))
+        return float(np.sqrt(((a @ w - pixels) ** 2).sum(1).mean()))
+
+    def locate(self, z: np.ndarray) -> np.ndarray:
+        """(B, D) latents -> (B, 2) pixel (col, row) of the agent."""
+        w = self.weight.numpy()
+        return z @ w[:-1] + w[-1]
+
+    # --- the window -------------------------------------------------------------------
+    def padded_grey(self, context_images: np.ndarray) -> np.ndarray:
+        """(C, H, W, 3) uint8 -> (C, H + 2P, W + 2P) float32 grey levels in [0, 1], padded
+        with 0 by P = radius + 1 (the window near the border reads outside as dark)."""
+        g = np.asarray(context_images, np.float32).mean(-1) / 255.0
+        p = self.radius + 1
+        return np.pad(g, ((0, 0), (p, p), (p, p)), constant_values=0.0)
+
+    def features(self, z: np.ndarray, grey: np.ndarray,
+                 which: np.ndarray | None = None) -> np.ndarray:
+        """(B, F) windows at latents z (B, D) of ``grey`` ((C, H', W') from ``padded_grey``);
+        ``which`` (B,) picks each row's context (None: context 0 for every row)."""
+        p = self.radius + 1
+        px = np.rint(self.locate(np.asarray(z, np.float32))).astype(np.int64)
+        lim = self.image_size - 1 + 1  # one pixel beyond the image at most: all outside
+        c = np.clip(px[:, 0], -1, lim) + p
+        r = np.clip(px[:, 1], -1, lim) + p
+        rr = r[:, None, None] + self._off[None, :, None]
+        cc = c[:, None, None] + self._off[None, None, :]
+        k = np.zeros(len(z), np.int64) if which is None else np.asarray(which, np.int64)
+        return grey[k[:, None, None], rr, cc].reshape(len(z), -1).astype(np.float32)
 
 
 class DynamicsEnsemble(nn.Module):

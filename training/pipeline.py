@@ -8,6 +8,7 @@ incomplete and refuses to load.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -18,10 +19,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.bundle import build_modules, runtime_from_modules, write_bundle
+from training.bundle import (
+    BundleError,
+    _sha256,
+    build_modules,
+    runtime_from_modules,
+    write_bundle,
+)
 from training.config import TrainCfg
 from training.data import TrainingData
-from training.fit import fit, prepare_work_dir
+from training.fit import atomic_torch_save, fit, prepare_work_dir
 from training.models import encoder_input
 from training.runtime import ModelCalibration, TrainedLatentModel
 
@@ -98,9 +105,21 @@ def _calibration(z, z_next, logd, var, cfg: TrainCfg, z_all: np.ndarray) -> Mode
     )
 
 
+#: the TrainCfg fields that decide the representation (context AE and encoder)
+REPRESENTATION_FIELDS = ("seed", "encoder_kind", "use_context_ae", "encoder_context",
+                         "encoder", "vae", "context_ae")
+
+
 def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: bool = True,
-          overwrite: bool = False, threads: int | None = None) -> TrainResult:
-    """Train, calibrate and save a bundle to ``out_dir``; resumes an interrupted run."""
+          overwrite: bool = False, threads: int | None = None,
+          reuse_representation: str | Path | None = None) -> TrainResult:
+    """Train, calibrate and save a bundle to ``out_dir``; resumes an interrupted run.
+
+    ``reuse_representation``: a bundle trained on the same dataset with the same
+    representation config (``REPRESENTATION_FIELDS``) whose context AE and encoder are
+    taken as trained, so only the latents, dynamics, density and policy are (re)made: what
+    changing a head's config needs, without the encoder's training time.
+    """
     out = Path(out_dir)
     if (out / "config.json").exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a trained bundle; pass --overwrite to "
@@ -108,9 +127,12 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if threads:
         torch.set_num_threads(threads)
     work = out / ".work"
-    prepare_work_dir(work, {"cfg": cfg.to_dict(), "env_id": data.env_id,
-                            "fingerprint": data.fingerprint}, overwrite,
-                     normalise=normalise_stamp)
+    stamp = {"cfg": cfg.to_dict(), "env_id": data.env_id, "fingerprint": data.fingerprint}
+    reused = None
+    if reuse_representation is not None:
+        reused = _reusable(Path(reuse_representation), cfg, data)
+        stamp["reuse_representation"] = reused["weights_sha256"]
+    prepare_work_dir(work, stamp, overwrite, normalise=normalise_stamp)
     _seed_all(cfg.seed)
     t_start = time.perf_counter()
     times: dict[str, float] = {}
@@ -123,6 +145,8 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
                       pixel_std=data.pixel_std(mean_img),
                       context_pixel_std=data.context_pixel_std())
     norm, ctx_norm = m["normaliser"], m.get("context_normaliser")
+    if reused is not None:
+        _seed_reused_stages(reused, m, cfg, work)
 
     def run(stage, module, step, iters, lr):
         r = fit(stage, module, step, iters, lr, work, progress=progress)
@@ -188,6 +212,9 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if ctx_vec_of_ep is not None:
         c_tr = ctx_vec_of_ep.repeat_interleave(t1 - 1, 0)
     steps = (zn - z).numpy()
+    if "glimpse" in m:
+        g_tr, finals["glimpse"] = _glimpse_features(m["glimpse"], data, z_all)
+        c_tr = torch.cat([c_tr, torch.from_numpy(g_tr)], 1)
 
     # --- dynamics ensemble ----------------------------------------------------------
     ens, ncfg = m["ensemble"], cfg.ensemble
@@ -228,7 +255,8 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         cal_parts = []
         for ci in np.unique(data.context_index):
             eps = np.flatnonzero(data.context_index == ci)
-            mc = model._replace(context_vector=ctx_vecs[ci].numpy())
+            mc = model._replace(context_vector=ctx_vecs[ci].numpy(),
+                                context_image=data.context_images[ci])
             zz = z_all[eps]
             cal_parts.append((mc, zz[:, :-1].reshape(-1, d),
                               data.actions[eps].reshape(-1, data.action_dim),
@@ -240,13 +268,90 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     times["total"] = time.perf_counter() - t_start
     write_bundle(out, m, cfg, calib, env_id=data.env_id, action_low=action_low,
                  action_high=action_high, fingerprint=data.fingerprint,
-                 stage_seconds=times, final_metrics=finals)
+                 stage_seconds=times, final_metrics=finals,
+                 same_representation_as=None if reused is None else reused["lineage"])
     for f in work.glob("*.csv"):
         (out / "metrics").mkdir(exist_ok=True)
         shutil.copy(f, out / "metrics" / f.name)
     shutil.rmtree(work)
     log.info("bundle written to %s (%.0f s)", out, times["total"])
     return TrainResult(out, times["total"], times, finals, calib)
+
+
+def _reusable(src: Path, cfg: TrainCfg, data: TrainingData) -> dict:
+    """The config of bundle ``src`` if its representation can be reused for ``cfg`` on
+    ``data``; a clear error otherwise."""
+    conf_path = src / "config.json"
+    if not conf_path.exists():
+        raise BundleError(f"--reuse-representation {src}: no complete bundle there")
+    conf = json.loads(conf_path.read_text())
+    theirs = TrainCfg.from_dict(conf["train_cfg"]).to_dict()
+    ours = cfg.to_dict()
+    diff = [k for k in REPRESENTATION_FIELDS if theirs.get(k) != ours.get(k)]
+    if diff:
+        raise BundleError(f"--reuse-representation {src}: its {', '.join(diff)} differ from "
+                          "this run's config, so its encoder is not the one this run would "
+                          "train; train without it")
+    fp_path = src / "fingerprint.json"
+    fp = json.loads(fp_path.read_text()) if fp_path.exists() else {}
+    if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
+        raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
+                          f"({conf['env_id']}); pass a bundle of this dataset")
+    state = torch.load(src / "weights.pt", weights_only=True)
+    if _sha256(src / "weights.pt") != conf["weights_sha256"]:
+        raise BundleError(f"--reuse-representation {src}: weights.pt does not match its "
+                          "config.json (checksum)")
+    lineage = [*conf.get("same_representation_as", []), conf["weights_sha256"]]
+    return {"weights_sha256": conf["weights_sha256"], "state": state, "src": src,
+            "lineage": list(dict.fromkeys(lineage))}
+
+
+def _seed_reused_stages(reused: dict, m: dict, cfg: TrainCfg, work: Path) -> None:
+    """Write the reused context AE and encoder as finished checkpoints of this run (its
+    metrics logs with them), so ``fit`` skips those stages."""
+    iters = {"context_ae": cfg.context_ae.iterations,
+             "encoder": cfg.encoder.iterations if cfg.encoder_kind == "cpc" else cfg.vae.iterations}
+    for stage, n_it in iters.items():
+        if stage not in m or (work / f"{stage}.ckpt").exists():
+            continue
+        m[stage].load_state_dict(reused["state"][stage])
+        opt = torch.optim.Adam(m[stage].parameters())
+        atomic_torch_save({"module": m[stage].state_dict(), "opt": opt.state_dict(),
+                           "torch_rng": torch.get_rng_state(), "it": n_it},
+                          work / f"{stage}.ckpt")
+        log_src = reused["src"] / "metrics" / f"{stage}.csv"
+        if log_src.exists():
+            shutil.copy(log_src, work / f"{stage}.csv")
+    for stage in ("normaliser", "context_normaliser"):
+        if stage in m:  # the image statistics the reused encoder was trained with
+            m[stage].load_state_dict(reused["state"][stage])
+
+
+def _glimpse_features(glimpse, data: TrainingData, z_all: np.ndarray,
+                      chunk: int = 256) -> tuple[np.ndarray, dict]:
+    """Fit the glimpse's locator to the agent's pixels in every training image, then read
+    the context window at each transition's start latent: ((N * T, F) float32, metrics)."""
+    n, t1, d = z_all.shape
+    pix = np.zeros((n, t1, 2), np.float32)
+    seen = np.zeros((n, t1), bool)
+    for i in range(0, n, chunk):
+        obs = data.obs[i:i + chunk]  # (b, T + 1, H, W, 3)
+        ctx = np.repeat(data.context_of(np.arange(i, i + len(obs))), t1, axis=0)
+        p, ok = glimpse.agent_pixels(obs.reshape(-1, *obs.shape[2:]), ctx)
+        pix[i:i + len(obs)] = p.reshape(len(obs), t1, 2)
+        seen[i:i + len(obs)] = ok.reshape(len(obs), t1)
+    if seen.mean() < 0.5:
+        raise ValueError(
+            f"context_glimpse: the images differ from their context image in only "
+            f"{seen.mean():.0%} of frames, so the agent cannot be located from them; set "
+            "context_glimpse to 0 for this dataset")
+    rms = glimpse.fit(z_all[seen], pix[seen])
+    grey = glimpse.padded_grey(data.context_images)
+    which = np.repeat(data.context_index, t1 - 1)
+    g = glimpse.features(z_all[:, :-1].reshape(-1, d), grey, which)
+    log.info("glimpse: locator rms %.2f px over %d frames; %d features", rms, seen.sum(),
+             g.shape[1])
+    return g, {"locator_rms_px": round(rms, 4), "frames_located": float(seen.mean())}
 
 
 def _calibrate_contexts(parts, cfg: TrainCfg, z_all: np.ndarray) -> ModelCalibration:

@@ -144,7 +144,7 @@ class TrainedLatentModel:
                  context_normaliser: torch.nn.Module | None = None,
                  context_vector: np.ndarray | None = None, context_image: np.ndarray | None = None,
                  encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None,
-                 encoder_context: str = "concat"):
+                 encoder_context: str = "concat", glimpse: torch.nn.Module | None = None):
         self.env_id = env_id
         self.encoder_kind = encoder_kind
         self.encoder_context = encoder_context
@@ -156,6 +156,9 @@ class TrainedLatentModel:
                                - 0.5 * len(self._noise_std) * np.log(2 * np.pi))
         self._ctx_ae, self._ctx_norm = context_ae, context_normaliser
         self._c, self._ctx_image = context_vector, context_image
+        self._glimpse = glimpse
+        self._gmap = (glimpse.padded_grey(context_image[None])
+                      if glimpse is not None and context_image is not None else None)
         self.has_context = context_ae is not None
         self.latent_dim = int(self._step_mean.shape[0])
         self.action_low = np.asarray(action_low, np.float32)
@@ -199,7 +202,7 @@ class TrainedLatentModel:
                     context_normaliser=self._ctx_norm, context_vector=self._c,
                     context_image=self._ctx_image, encoder_kind=self.encoder_kind,
                     encoder_context=self.encoder_context,
-                    member_subset=self._members)
+                    member_subset=self._members, glimpse=self._glimpse)
         args.update(kw)
         return TrainedLatentModel(**args)
 
@@ -208,11 +211,16 @@ class TrainedLatentModel:
             raise RuntimeError(f"the model for {self.env_id} is parameterised: call "
                                "bind_context(context_image) first")
 
-    def _with_c(self, *parts: np.ndarray) -> np.ndarray:
+    def _with_c(self, z: np.ndarray, *parts: np.ndarray) -> np.ndarray:
+        """The nets' input: z, the other parts, then the context vector and, with a
+        glimpse, the context image's window at z."""
         if self._c is None:
-            return np.concatenate(parts, axis=1)
-        c = np.broadcast_to(self._c, (parts[0].shape[0], self._c.shape[0]))
-        return np.concatenate((*parts, c), axis=1)
+            return np.concatenate((z, *parts), axis=1)
+        c = np.broadcast_to(self._c, (z.shape[0], self._c.shape[0]))
+        if self._gmap is None:
+            return np.concatenate((z, *parts, c), axis=1)
+        g = self._glimpse.features(z, self._gmap)
+        return np.concatenate((z, *parts, c, g), axis=1)
 
     # --- the protocol ---------------------------------------------------------------
     def encode(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:

@@ -187,6 +187,23 @@ def test_interrupted_training_resumes(trained, tiny_bundle, dot_data, tmp_path, 
         np.testing.assert_array_equal(b0, b1)
 
 
+def test_baselines_survive_a_retrain_that_reuses_the_representation(tiny_ctx_bundle,
+                                                                     dot_ctx_data, tmp_path):
+    """`elast train --reuse-representation B --out B --overwrite` keeps B's encoder and
+    context AE, so B's baselines still read their latents and stay valid."""
+    from training import profile, train
+    bundle = _copy(tiny_ctx_bundle, tmp_path)
+    _train_both(dot_ctx_data, bundle)
+    cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
+    old_sha = json.loads((bundle / "config.json").read_text())["weights_sha256"]
+    train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
+          reuse_representation=bundle)
+    conf = json.loads((bundle / "config.json").read_text())
+    assert conf["weights_sha256"] != old_sha and conf["same_representation_as"] == [old_sha]
+    for kind in TRAINERS:
+        load_goal_policy(bundle, kind)  # accepted
+
+
 def test_context_baselines(tiny_ctx_bundle, dot_ctx_data, tmp_path):
     bundle = _copy(tiny_ctx_bundle, tmp_path)
     _train_both(dot_ctx_data, bundle)

@@ -164,6 +164,83 @@ def test_difference_encoder_context(tmp_path, dot_ctx_data):
         encoder_channels(True, "sum")
 
 
+def test_context_glimpse_reads_the_scene_around_the_agent():
+    """The locator comes from the images alone (image minus context image); the window reads
+    the context image's grey levels there, and outside the image as 0."""
+    from synthetic import render_dot
+
+    from training.models import ContextGlimpse
+
+    pos = np.array([[-0.5, -0.5], [0.15, 0.2], [0.6, -0.7], [0.9, 0.9]])
+    imgs = np.stack([render_dot(p, wall_x=0.3) for p in pos])
+    ctx = imgs[0].copy()  # the scene without the dot
+    ctx[imgs[0, ..., 1] == 30] = 230
+    px, ok = ContextGlimpse.agent_pixels(imgs, ctx)
+    assert ok.all()
+    np.testing.assert_allclose(px, np.clip(np.rint((pos + 1) / 2 * 63), 2, 61), atol=1e-5)
+    g = ContextGlimpse(latent_dim=3, radius=4, stride=2)
+    z = (np.c_[px[:, ::-1], np.ones(len(pos))] * 0.1 - 1.0).astype(np.float32)  # linear code
+    assert g.fit(z, px) < 1e-3  # an exactly linear map is recovered
+    grey = g.padded_grey(ctx[None])
+    f = g.features(z, grey)
+    assert f.shape == (4, 25) and g.n_features == 25
+    c, r = px[1].astype(int)
+    np.testing.assert_allclose(f[1].reshape(5, 5), ctx.mean(-1)[r - 4:r + 5:2, c - 4:c + 5:2] / 255,
+                               rtol=1e-6)
+    wall = ctx.mean(-1) < 100
+    assert f[1].min() < 0.5 and not wall[r - 4:r + 5:2, c - 4:c + 5:2].all()  # sees the wall
+    c, r = px[3].astype(int)  # by the image's corner: the part outside reads 0
+    assert (f[3].reshape(5, 5)[-1] == 0).all() and (f[3].reshape(5, 5)[:, -1] == 0).all()
+
+
+def test_glimpse_bundle(tmp_path, dot_ctx_data):
+    """With context_glimpse the heads take the window as input, the bundle round-trips, and
+    without a context image the option is refused."""
+    import dataclasses
+
+    cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
+    r = train(dot_ctx_data, tmp_path / "g", cfg, progress=False)
+    assert 0 <= r.final_metrics["glimpse"]["locator_rms_px"] < 20
+    assert r.final_metrics["glimpse"]["frames_located"] == 1.0
+    model = load_bundle(tmp_path / "g").bind_context(dot_ctx_data.context_images[0])
+    z = model.encode(dot_ctx_data.obs[0])
+    a = dot_ctx_data.actions[0]
+    x = model._with_c(z[:-1], a)
+    assert x.shape[1] == 16 + 2 + 16 + 25
+    np.testing.assert_array_equal(x[:, -25:], model._glimpse.features(z[:-1], model._gmap))
+    assert np.isfinite(model.predict(z[:-1], a)).all()
+    assert np.isfinite(model.log_density(z[:-1], z[1:])).all()
+    # the window is part of the input: another scene at the same latents, other predictions
+    other = model.bind_context(np.full_like(dot_ctx_data.context_images[0], 30))
+    assert not np.allclose(other._with_c(z[:-1], a)[:, -25:], x[:, -25:])
+    with pytest.raises(ValueError, match="context_glimpse needs a parameterised"):
+        build_modules(dataclasses.replace(profile("tiny"), context_glimpse=4), action_dim=2,
+                      mean_image=np.zeros((64, 64, 3), np.float32), context_mean_image=None,
+                      step_mean=np.zeros(16), step_std=np.ones(16))
+
+
+def test_reuse_representation(tmp_path, tiny_ctx_bundle, dot_ctx_data, dot_data):
+    """--reuse-representation keeps the encoder and context AE bitwise and retrains the
+    heads; a bundle of another representation config or dataset is refused."""
+    import dataclasses
+
+    cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
+    r = train(dot_ctx_data, tmp_path / "r", cfg, progress=False,
+              reuse_representation=tiny_ctx_bundle)
+    a = torch.load(tiny_ctx_bundle / "weights.pt")
+    b = torch.load(tmp_path / "r" / "weights.pt")
+    for stage in ("encoder", "context_ae", "normaliser"):
+        assert all(torch.equal(a[stage][k], b[stage][k]) for k in a[stage])
+    assert "glimpse" in b and "glimpse" not in a
+    assert r.stage_seconds["encoder"] < 1.0  # not trained again
+    with pytest.raises(BundleError, match="its seed differ"):
+        train(dot_ctx_data, tmp_path / "s", dataclasses.replace(cfg, seed=3), progress=False,
+              reuse_representation=tiny_ctx_bundle)
+    with pytest.raises(BundleError, match="another dataset"):
+        train(as_training_data(__import__("synthetic").dot_dataset(30, 8, seed=2, n_contexts=3)),
+              tmp_path / "d", cfg, progress=False, reuse_representation=tiny_ctx_bundle)
+
+
 def test_wrong_env_refused(tiny_bundle):
     with pytest.raises(BundleError, match="not for elast/BlockS-v0"):
         load_bundle(tiny_bundle, env_id="elast/BlockS-v0")
@@ -270,6 +347,7 @@ def test_env_overrides_apply_to_their_env_only():
 
     bp8 = profile("quick", use_context=True, env_id="elast/BlockParam8-v0")
     assert bp8.encoder_context == ENV_TRAIN_OVERRIDES["elast/BlockParam8-v0"]["encoder_context"]
+    assert bp8.context_glimpse == 8
     assert profile("quick", use_context=True, env_id="elast/BlockParam-v0").encoder_context == \
         "concat"  # the appendix's input elsewhere
     assert profile("quick", use_context=True).encoder_context == "concat"
