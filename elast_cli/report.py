@@ -472,7 +472,9 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "docs/PLANNER.md): for every method that plans on the model (ELAST, CEM, "
         "collocation, the stock planners) a step that fell far short of the prediction "
         "blocks that transition for the rest of the episode; the goal-conditioned policies "
-        "have no model to correct. The other tasks run the paper's loop (feedback off).",
+        "have no model to correct. The other tasks run the paper's loop (feedback off). "
+        "BlockParam8's models also read the context image's window around the block "
+        "(`context_glimpse`, docs/MODELS.md \"BlockParam8\").",
         "",
     ]
 
