@@ -71,8 +71,8 @@ def main() -> None:
             blocked_eps.append(moved < 0.5 * max_step * np.linalg.norm(np.clip(acts, -1, 1),
                                                                        axis=-1))
             layout.append(np.full(n, ci))
-            pix_eps.append(glimpse.agent_pixels(obs.reshape(-1, *obs.shape[2:]),
-                                                ctx_images[ci])[0].reshape(n, t1, 2))
+            px, ok = glimpse.agent_pixels(obs.reshape(-1, *obs.shape[2:]), ctx_images[ci])
+            pix_eps.append(np.where(ok[:, None], px, np.nan).reshape(n, t1, 2))
     z_eps, a_eps, blocked_eps, layout, pix_eps = map(
         np.concatenate, (z_eps, a_eps, blocked_eps, layout, pix_eps))
     n, t1, d = z_eps.shape
@@ -86,7 +86,9 @@ def main() -> None:
     layouts = np.unique(layout)
     held = np.isin(layout, rng.choice(layouts, len(layouts) // 5, replace=False))
 
-    rms = glimpse.fit(z_eps[~held].reshape(-1, d), pix_eps[~held].reshape(-1, 2))
+    zt, pt = z_eps[~held].reshape(-1, d), pix_eps[~held].reshape(-1, 2)
+    found = np.isfinite(pt).all(1)  # frames where the block was seen
+    rms = glimpse.fit(zt[found], pt[found])
     grey = glimpse.padded_grey(ctx_images)
     print(f"  glimpse locator (training layouts): rms {rms:.2f} px")
 

@@ -40,24 +40,33 @@ def atomic_torch_save(obj, path: Path) -> None:
 
 
 def prepare_work_dir(work: Path, stamp: dict, overwrite: bool,
-                     normalise: Callable[[dict], dict] | None = None) -> None:
+                     normalise: Callable[[dict], dict] | None = None,
+                     resume_same: bool = False) -> None:
     """Create ``work`` for a resumable run identified by ``stamp`` (its config, data...).
 
     An interrupted run with the same stamp is resumed; one with another stamp is refused
     unless ``overwrite``, which starts over. ``normalise`` maps a stored stamp to the current
     form first (a run interrupted before a config field was added stores no value for it:
-    the field's default is what it ran with).
+    the field's default is what it ran with). With ``resume_same``, ``overwrite`` wipes only
+    a run of another stamp and resumes one of the same (an interrupted ``--overwrite`` run,
+    rerun as it was).
     """
     work = Path(work)
     path = work / "train_cfg.json"
-    if path.exists() and not overwrite:
+
+    def same() -> bool:
         stored = json.loads(path.read_text())
         if normalise is not None:
             try:
                 stored = json.loads(json.dumps(normalise(stored)))
             except (KeyError, TypeError, ValueError):
                 pass  # not a stamp of this kind: compared as it is, and refused
-        if stored != json.loads(json.dumps(stamp)):
+        return stored == json.loads(json.dumps(stamp))
+
+    if path.exists() and overwrite and resume_same and same():
+        overwrite = False
+    if path.exists() and not overwrite:
+        if not same():
             raise RuntimeError(
                 f"{work} holds an interrupted training run with another config or dataset; "
                 "rerun with the same arguments to resume it, or pass --overwrite to start over")

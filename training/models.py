@@ -230,9 +230,10 @@ class ContextGlimpse(nn.Module):
         ``which`` (B,) picks each row's context (None: context 0 for every row)."""
         p = self.radius + 1
         px = np.rint(self.locate(np.asarray(z, np.float32))).astype(np.int64)
-        lim = self.image_size - 1 + 1  # one pixel beyond the image at most: all outside
-        c = np.clip(px[:, 0], -1, lim) + p
-        r = np.clip(px[:, 1], -1, lim) + p
+        # a location off the image is clamped to one pixel beyond its edge: the window then
+        # reads the padding and a strip of the image's border (training and runtime alike)
+        c = np.clip(px[:, 0], -1, self.image_size) + p
+        r = np.clip(px[:, 1], -1, self.image_size) + p
         rr = r[:, None, None] + self._off[None, :, None]
         cc = c[:, None, None] + self._off[None, None, :]
         k = np.zeros(len(z), np.int64) if which is None else np.asarray(which, np.int64)

@@ -130,9 +130,13 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     stamp = {"cfg": cfg.to_dict(), "env_id": data.env_id, "fingerprint": data.fingerprint}
     reused = None
     if reuse_representation is not None:
-        reused = _reusable(Path(reuse_representation), cfg, data)
+        reused = _reusable(Path(reuse_representation), cfg, data, work)
         stamp["reuse_representation"] = reused["weights_sha256"]
-    prepare_work_dir(work, stamp, overwrite, normalise=normalise_stamp)
+    prepare_work_dir(work, stamp, overwrite, normalise=normalise_stamp, resume_same=True)
+    if reused is not None and not (work / REUSED_FILE).exists():
+        # the run's own copy: an in-place retrain (--out = the reused bundle) interrupted
+        # while the bundle is rewritten still finds the representation here
+        atomic_torch_save({k: v for k, v in reused.items() if k != "src"}, work / REUSED_FILE)
     _seed_all(cfg.seed)
     t_start = time.perf_counter()
     times: dict[str, float] = {}
@@ -189,6 +193,8 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         return enc.loss(x, torch.from_numpy(acts), k_h, g, c)
     run("encoder", enc, enc_step, ecfg.iterations, ecfg.lr)
     enc.eval()
+    if reused is not None:  # the reused stages' own record, not this run's empty one
+        finals.update(reused.get("final_metrics", {}))
 
     # --- latents ---------------------------------------------------------------------
     lat_path = work / "latents.npy"
@@ -213,7 +219,8 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         c_tr = ctx_vec_of_ep.repeat_interleave(t1 - 1, 0)
     steps = (zn - z).numpy()
     if "glimpse" in m:
-        g_tr, finals["glimpse"] = _glimpse_features(m["glimpse"], data, z_all)
+        g_tr, finals["glimpse"] = _glimpse_features(m["glimpse"], data, z_all,
+                                                    cfg.encoder_context)
         c_tr = torch.cat([c_tr, torch.from_numpy(g_tr)], 1)
 
     # --- dynamics ensemble ----------------------------------------------------------
@@ -278,11 +285,21 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     return TrainResult(out, times["total"], times, finals, calib)
 
 
-def _reusable(src: Path, cfg: TrainCfg, data: TrainingData) -> dict:
-    """The config of bundle ``src`` if its representation can be reused for ``cfg`` on
-    ``data``; a clear error otherwise."""
+#: an interrupted run's copy of the representation it reuses (in ``OUT/.work``)
+REUSED_FILE = "reused_representation.pt"
+
+
+def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
+    """What ``--reuse-representation src`` takes for ``cfg`` on ``data``: src's weights'
+    sha256 and lineage, its state dicts, its final metrics. A clear error when src cannot
+    be reused. An interrupted run's own copy stands in for src when src is incomplete (an
+    in-place retrain stopped while rewriting it)."""
     conf_path = src / "config.json"
     if not conf_path.exists():
+        copy = work / REUSED_FILE
+        if copy.exists():
+            saved = torch.load(copy, weights_only=True)
+            return {**saved, "src": src}
         raise BundleError(f"--reuse-representation {src}: no complete bundle there")
     conf = json.loads(conf_path.read_text())
     theirs = TrainCfg.from_dict(conf["train_cfg"]).to_dict()
@@ -297,13 +314,17 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData) -> dict:
     if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
         raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
                           f"({conf['env_id']}); pass a bundle of this dataset")
-    state = torch.load(src / "weights.pt", weights_only=True)
     if _sha256(src / "weights.pt") != conf["weights_sha256"]:
         raise BundleError(f"--reuse-representation {src}: weights.pt does not match its "
                           "config.json (checksum)")
+    state = torch.load(src / "weights.pt", weights_only=True)
+    keep = ("normaliser", "context_normaliser", "context_ae", "encoder")
     lineage = [*conf.get("same_representation_as", []), conf["weights_sha256"]]
-    return {"weights_sha256": conf["weights_sha256"], "state": state, "src": src,
-            "lineage": list(dict.fromkeys(lineage))}
+    finals = conf.get("final_metrics", {})
+    return {"weights_sha256": conf["weights_sha256"],
+            "state": {k: v for k, v in state.items() if k in keep}, "src": src,
+            "lineage": list(dict.fromkeys(lineage)),
+            "final_metrics": {k: finals[k] for k in ("context_ae", "encoder") if k in finals}}
 
 
 def _seed_reused_stages(reused: dict, m: dict, cfg: TrainCfg, work: Path) -> None:
@@ -327,7 +348,14 @@ def _seed_reused_stages(reused: dict, m: dict, cfg: TrainCfg, work: Path) -> Non
             m[stage].load_state_dict(reused["state"][stage])
 
 
+#: a glimpse locator worse than this (pixels rms) gets a warning: on BlockParam8's
+#: layout-free latent it is 0.84 px, on BlockParam's stacked-input latent 2.4 px
+#: (examples/context_dynamics_probe.py)
+GLIMPSE_LOCATOR_WARN_PX = 2.0
+
+
 def _glimpse_features(glimpse, data: TrainingData, z_all: np.ndarray,
+                      encoder_context: str = "concat",
                       chunk: int = 256) -> tuple[np.ndarray, dict]:
     """Fit the glimpse's locator to the agent's pixels in every training image, then read
     the context window at each transition's start latent: ((N * T, F) float32, metrics)."""
@@ -346,6 +374,13 @@ def _glimpse_features(glimpse, data: TrainingData, z_all: np.ndarray,
             f"{seen.mean():.0%} of frames, so the agent cannot be located from them; set "
             "context_glimpse to 0 for this dataset")
     rms = glimpse.fit(z_all[seen], pix[seen])
+    if rms > GLIMPSE_LOCATOR_WARN_PX:
+        hint = ("with encoder_context='concat' it differs per layout: use "
+                "encoder_context='difference' with the glimpse" if encoder_context == "concat"
+                else "train the encoder longer, or set context_glimpse to 0")
+        log.warning("context_glimpse: the locator z -> agent pixel is off by %.1f px rms, so "
+                    "the window is read in the wrong place; the latent is not a linear image "
+                    "of the agent's position (%s)", rms, hint)
     grey = glimpse.padded_grey(data.context_images)
     which = np.repeat(data.context_index, t1 - 1)
     g = glimpse.features(z_all[:, :-1].reshape(-1, d), grey, which)

@@ -218,6 +218,9 @@ class TrainedLatentModel:
             return np.concatenate((z, *parts), axis=1)
         c = np.broadcast_to(self._c, (z.shape[0], self._c.shape[0]))
         if self._gmap is None:
+            if self._glimpse is not None:
+                raise RuntimeError(f"the model for {self.env_id} reads the context image "
+                                   "round the agent: bind it with bind_context(context_image)")
             return np.concatenate((z, *parts, c), axis=1)
         g = self._glimpse.features(z, self._gmap)
         return np.concatenate((z, *parts, c, g), axis=1)

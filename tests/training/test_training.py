@@ -193,13 +193,19 @@ def test_context_glimpse_reads_the_scene_around_the_agent():
     assert (f[3].reshape(5, 5)[-1] == 0).all() and (f[3].reshape(5, 5)[:, -1] == 0).all()
 
 
-def test_glimpse_bundle(tmp_path, dot_ctx_data):
-    """With context_glimpse the heads take the window as input, the bundle round-trips, and
-    without a context image the option is refused."""
+def test_glimpse_bundle(tmp_path, dot_ctx_data, caplog, monkeypatch):
+    """With context_glimpse the heads take the window as input, the bundle round-trips, a
+    poor locator is warned about, and without a context image the option is refused."""
     import dataclasses
+    import logging
+
+    import training.pipeline as pipeline
 
     cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
-    r = train(dot_ctx_data, tmp_path / "g", cfg, progress=False)
+    monkeypatch.setattr(pipeline, "GLIMPSE_LOCATOR_WARN_PX", 0.0)  # any error is "poor"
+    with caplog.at_level(logging.WARNING, logger="training.pipeline"):
+        r = train(dot_ctx_data, tmp_path / "g", cfg, progress=False)
+    assert "encoder_context='difference'" in caplog.text
     assert 0 <= r.final_metrics["glimpse"]["locator_rms_px"] < 20
     assert r.final_metrics["glimpse"]["frames_located"] == 1.0
     model = load_bundle(tmp_path / "g").bind_context(dot_ctx_data.context_images[0])
@@ -340,6 +346,45 @@ def test_interrupted_training_resumes(tmp_path, dot_data, monkeypatch):
     r = train(dot_data, tmp_path / "m", profile("tiny"), progress=False)
     assert "encoder" not in r.stage_seconds or r.stage_seconds["encoder"] < 0.5  # resumed
     load_bundle(tmp_path / "m")
+
+
+def test_in_place_reuse_resumes_after_an_interruption(tmp_path, tiny_ctx_bundle,
+                                                      dot_ctx_data, monkeypatch):
+    """`--out B --overwrite --reuse-representation B`, interrupted and rerun as it was:
+    it resumes (the finished stages are not trained again), even when the interruption
+    left B without its config.json (the run keeps its own copy of the representation)."""
+    import dataclasses
+
+    import training.pipeline as pipeline
+    bundle = tmp_path / "b"
+    shutil.copytree(tiny_ctx_bundle, bundle)
+    src_sha = json.loads((bundle / "config.json").read_text())["weights_sha256"]
+    cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
+    real_fit = pipeline.fit
+    ran = []
+
+    def failing_fit(stage, *a, **kw):
+        ran.append(stage)
+        if stage == "policy":
+            raise KeyboardInterrupt
+        return real_fit(stage, *a, **kw)
+    monkeypatch.setattr(pipeline, "fit", failing_fit)
+    with pytest.raises(KeyboardInterrupt):
+        train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
+              reuse_representation=bundle)
+    assert (bundle / ".work" / pipeline.REUSED_FILE).exists()
+    (bundle / "config.json").unlink()  # as if stopped while the bundle was rewritten
+    monkeypatch.setattr(pipeline, "fit", real_fit)
+    r = train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
+              reuse_representation=bundle)
+    assert r.stage_seconds["ensemble"] < 0.05 and r.stage_seconds["density"] < 0.05  # resumed
+    conf = json.loads((bundle / "config.json").read_text())
+    assert conf["same_representation_as"] == [src_sha]
+    assert "encoder" in conf["final_metrics"]  # the reused stage's record is kept
+    a = torch.load(tiny_ctx_bundle / "weights.pt")
+    b = torch.load(bundle / "weights.pt")
+    assert all(torch.equal(a["encoder"][k], b["encoder"][k]) for k in a["encoder"])
+    load_bundle(bundle)
 
 
 def test_env_overrides_apply_to_their_env_only():
