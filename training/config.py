@@ -165,9 +165,9 @@ class TrainCfg:
 #: position differs from layout to layout and the one-step dynamics error was 0.48 d_avg
 #: (BlockParam: 0.17) whatever the context input of the dynamics; the difference image
 #: makes the latent layout-free. But the 16-d context vector still cannot say where eight
-#: obstacles lie (held-out-layout blocked-step error 0.48 d_avg against 0.54 without it),
-#: so the heads also read the context image's window around the block
-#: (``context_glimpse``). Measured in docs/MODELS.md ("BlockParam8").
+#: obstacles lie (held-out-layout blocked-step error 0.47 d_avg against 0.55 without it,
+#: 0.25 with the window), so the heads also read the context image's window around the
+#: block (``context_glimpse``). Measured in docs/MODELS.md ("BlockParam8").
 ENV_TRAIN_OVERRIDES: dict[str, dict] = {
     "elast/BlockParam8-v0": {"encoder_context": "difference", "context_glimpse": 8},
 }

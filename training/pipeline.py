@@ -297,18 +297,15 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
     conf_path = src / "config.json"
     if not conf_path.exists():
         copy = work / REUSED_FILE
-        if copy.exists():
-            saved = torch.load(copy, weights_only=True)
-            return {**saved, "src": src}
-        raise BundleError(f"--reuse-representation {src}: no complete bundle there")
+        if not copy.exists():
+            raise BundleError(f"--reuse-representation {src}: no complete bundle there")
+        saved = torch.load(copy, weights_only=True)
+        _same_representation(src, saved["representation"], cfg)
+        return {**saved, "src": src}
     conf = json.loads(conf_path.read_text())
     theirs = TrainCfg.from_dict(conf["train_cfg"]).to_dict()
-    ours = cfg.to_dict()
-    diff = [k for k in REPRESENTATION_FIELDS if theirs.get(k) != ours.get(k)]
-    if diff:
-        raise BundleError(f"--reuse-representation {src}: its {', '.join(diff)} differ from "
-                          "this run's config, so its encoder is not the one this run would "
-                          "train; train without it")
+    representation = {k: theirs.get(k) for k in REPRESENTATION_FIELDS}
+    _same_representation(src, representation, cfg)
     fp_path = src / "fingerprint.json"
     fp = json.loads(fp_path.read_text()) if fp_path.exists() else {}
     if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
@@ -321,10 +318,20 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
     keep = ("normaliser", "context_normaliser", "context_ae", "encoder")
     lineage = [*conf.get("same_representation_as", []), conf["weights_sha256"]]
     finals = conf.get("final_metrics", {})
-    return {"weights_sha256": conf["weights_sha256"],
+    return {"weights_sha256": conf["weights_sha256"], "representation": representation,
             "state": {k: v for k, v in state.items() if k in keep}, "src": src,
             "lineage": list(dict.fromkeys(lineage)),
             "final_metrics": {k: finals[k] for k in ("context_ae", "encoder") if k in finals}}
+
+
+def _same_representation(src: Path, representation: dict, cfg: TrainCfg) -> None:
+    """Refuse a reused representation trained with other ``REPRESENTATION_FIELDS``."""
+    ours = cfg.to_dict()
+    diff = [k for k in REPRESENTATION_FIELDS if representation.get(k) != ours.get(k)]
+    if diff:
+        raise BundleError(f"--reuse-representation {src}: its {', '.join(diff)} differ from "
+                          "this run's config, so its encoder is not the one this run would "
+                          "train; train without it")
 
 
 def _seed_reused_stages(reused: dict, m: dict, cfg: TrainCfg, work: Path) -> None:

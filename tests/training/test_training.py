@@ -225,20 +225,39 @@ def test_glimpse_bundle(tmp_path, dot_ctx_data, caplog, monkeypatch):
                       step_mean=np.zeros(16), step_std=np.ones(16))
 
 
-def test_reuse_representation(tmp_path, tiny_ctx_bundle, dot_ctx_data, dot_data):
+def _recording_fit(monkeypatch, fail_at=None):
+    """Wrap the pipeline's fit: {stage: FitResult} of each stage run, optionally raising
+    KeyboardInterrupt when ``fail_at`` starts."""
+    import training.fit
+    import training.pipeline as pipeline
+    real_fit, done = training.fit.fit, {}  # the original, whatever wraps it already
+
+    def fit(stage, *a, **kw):
+        if stage == fail_at:
+            raise KeyboardInterrupt
+        done[stage] = real_fit(stage, *a, **kw)
+        return done[stage]
+    monkeypatch.setattr(pipeline, "fit", fit)
+    return done
+
+
+def test_reuse_representation(tmp_path, tiny_ctx_bundle, dot_ctx_data, dot_data, monkeypatch):
     """--reuse-representation keeps the encoder and context AE bitwise and retrains the
     heads; a bundle of another representation config or dataset is refused."""
     import dataclasses
 
     cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
-    r = train(dot_ctx_data, tmp_path / "r", cfg, progress=False,
-              reuse_representation=tiny_ctx_bundle)
+    done = _recording_fit(monkeypatch)
+    train(dot_ctx_data, tmp_path / "r", cfg, progress=False,
+          reuse_representation=tiny_ctx_bundle)
     a = torch.load(tiny_ctx_bundle / "weights.pt")
     b = torch.load(tmp_path / "r" / "weights.pt")
     for stage in ("encoder", "context_ae", "normaliser"):
         assert all(torch.equal(a[stage][k], b[stage][k]) for k in a[stage])
     assert "glimpse" in b and "glimpse" not in a
-    assert r.stage_seconds["encoder"] < 1.0  # not trained again
+    for stage in ("context_ae", "encoder"):  # not trained again
+        assert done[stage].resumed_from == done[stage].iterations
+    assert done["ensemble"].resumed_from == 0
     with pytest.raises(BundleError, match="its seed differ"):
         train(dot_ctx_data, tmp_path / "s", dataclasses.replace(cfg, seed=3), progress=False,
               reuse_representation=tiny_ctx_bundle)
@@ -360,24 +379,21 @@ def test_in_place_reuse_resumes_after_an_interruption(tmp_path, tiny_ctx_bundle,
     shutil.copytree(tiny_ctx_bundle, bundle)
     src_sha = json.loads((bundle / "config.json").read_text())["weights_sha256"]
     cfg = dataclasses.replace(profile("tiny", use_context=True), context_glimpse=4)
-    real_fit = pipeline.fit
-    ran = []
-
-    def failing_fit(stage, *a, **kw):
-        ran.append(stage)
-        if stage == "policy":
-            raise KeyboardInterrupt
-        return real_fit(stage, *a, **kw)
-    monkeypatch.setattr(pipeline, "fit", failing_fit)
+    _recording_fit(monkeypatch, fail_at="policy")
     with pytest.raises(KeyboardInterrupt):
         train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
               reuse_representation=bundle)
     assert (bundle / ".work" / pipeline.REUSED_FILE).exists()
     (bundle / "config.json").unlink()  # as if stopped while the bundle was rewritten
-    monkeypatch.setattr(pipeline, "fit", real_fit)
-    r = train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
-              reuse_representation=bundle)
-    assert r.stage_seconds["ensemble"] < 0.05 and r.stage_seconds["density"] < 0.05  # resumed
+    with pytest.raises(BundleError, match="its seed differ"):  # the copy is checked too
+        train(dot_ctx_data, bundle, dataclasses.replace(cfg, seed=3), progress=False,
+              overwrite=True, reuse_representation=bundle)
+    done = _recording_fit(monkeypatch)
+    train(dot_ctx_data, bundle, cfg, progress=False, overwrite=True,
+          reuse_representation=bundle)
+    for stage in ("encoder", "ensemble", "density"):  # resumed, not trained again
+        assert done[stage].resumed_from == done[stage].iterations
+    assert done["policy"].resumed_from == 0
     conf = json.loads((bundle / "config.json").read_text())
     assert conf["same_representation_as"] == [src_sha]
     assert "encoder" in conf["final_metrics"]  # the reused stage's record is kept
