@@ -79,6 +79,9 @@ class NumpyEnsemble:
         self.layers = [(np.ascontiguousarray(w, np.float32), np.asarray(b, np.float32))
                        for w, b in layers]
         self.n_members = self.layers[0][0].shape[0]
+        # the transposed weights for mean_vjp's backward pass, contiguous once here rather
+        # than a strided view per call (collocation calls it 2000 times a query)
+        self._wt = [np.ascontiguousarray(np.swapaxes(w, 1, 2)) for w, _ in self.layers]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         last = len(self.layers) - 1
@@ -92,21 +95,22 @@ class NumpyEnsemble:
     def mean_vjp(self, x: np.ndarray, g: np.ndarray,
                  members: tuple[int, ...] | None = None) -> np.ndarray:
         """g (B, out) -> (B, in): the gradient of g . mean over ``members`` of f_m(x)."""
-        masks, h = [], x
+        slopes, h = [], x
         last = len(self.layers) - 1
-        for i, (w, b) in enumerate(self.layers):
-            h = np.matmul(h, w) + b
-            if i < last:
-                masks.append(h > 0)
-                h = np.where(masks[-1], h, 0.2 * h)
+        one, leak = np.float32(1.0), np.float32(0.2)
+        for i, (w, b) in enumerate(self.layers[:last]):
+            h = np.matmul(h, w)
+            h += b
+            slopes.append(np.where(h > 0, one, leak))  # the leaky ReLU's derivative
+            h *= slopes[-1]
         sel = np.zeros(self.n_members, np.float32)
         idx = list(members) if members else list(range(self.n_members))
         sel[idx] = 1.0 / len(idx)
         gh = sel[:, None, None] * np.asarray(g, np.float32)[None]
         for i in range(last, -1, -1):
             if i < last:
-                gh = gh * np.where(masks[i], 1.0, 0.2).astype(np.float32)
-            gh = np.matmul(gh, np.swapaxes(self.layers[i][0], 1, 2))
+                gh *= slopes[i]
+            gh = np.matmul(gh, self._wt[i])
         return gh.sum(0)
 
 

@@ -123,6 +123,37 @@ def test_trained_model_satisfies_protocol(tiny_bundle):
     check_latent_model(load_bundle(tiny_bundle))
 
 
+@pytest.mark.parametrize("single", [False, True])
+def test_trained_model_vjp_matches_finite_differences(tiny_bundle, single):
+    """Collocation's gradients: the bundle's analytic VJP of the ensemble mean (all members,
+    and one member as the D.3 ablation uses) against central differences in float64."""
+    from elast_ompl.baselines.rollout import predict_mean_vjp
+
+    model = load_bundle(tiny_bundle)
+    if single:
+        model = model.single_member(1)
+    rng = np.random.default_rng(3)
+    z = rng.normal(size=(7, model.latent_dim)).astype(np.float32)
+    a = rng.uniform(model.action_low, model.action_high, (7, model.action_dim)).astype(np.float32)
+    g = rng.normal(size=(7, model.latent_dim)).astype(np.float32)
+    gz, ga = model.predict_mean_vjp(z, a, g)
+
+    class _NoVJP:  # the same model without its VJP: rollout.py falls back to differences
+        def __init__(self, m):
+            self.m = m
+
+        def predict(self, z, a):
+            return self.m.predict(z, a)
+
+        latent_dim = model.latent_dim
+
+    fz, fa = predict_mean_vjp(_NoVJP(model), z, a, g, eps=1e-2)
+    scale = np.abs(np.concatenate([fz, fa], 1)).max()
+    assert np.abs(gz - fz).max() <= 2e-2 * scale
+    assert np.abs(ga - fa).max() <= 2e-2 * scale
+    assert np.abs(gz - g).max() > 1e-3 * scale  # the nets' part is not zero
+
+
 def test_context_bundle(tmp_path, dot_ctx_data):
     out = tmp_path / "ctx"
     train(dot_ctx_data, out, profile("tiny", use_context=True), progress=False)
