@@ -186,6 +186,8 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
 # --- elast plan -------------------------------------------------------------------
 def cmd_plan(args) -> None:
     import envs
+    if args.case is not None and args.case < 0:
+        raise SystemExit(f"error: --case must be >= 0 (a test case index), got {args.case}")
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planner = _planner(args.planner)
@@ -198,8 +200,9 @@ def cmd_plan(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     single_thread()
     env = envs.make(env_id)
+    case_seed = args.seed if args.case is None else args.seed * 100_000 + args.case
     try:
-        task, ep, dist = run_case(env, model, planner, cfg, args.seed, args.difficulty,
+        task, ep, dist = run_case(env, model, planner, cfg, case_seed, args.difficulty,
                                   controller)
     finally:
         env.close()
@@ -207,7 +210,8 @@ def cmd_plan(args) -> None:
     fig = save_plan_figure(out / f"plan_{args.planner}.png", model, task, ep,
                            title=f"{short_name(env_id)} {task.difficulty}, {args.planner}")
     gif = save_episode_gif(out / f"episode_{args.planner}.gif", ep.observations, task.goal_image)
-    summary = {"env_id": env_id, "planner": planner, "seed": args.seed,
+    summary = {"env_id": env_id, "planner": planner, "seed": args.seed, "case": args.case,
+               "case_seed": case_seed,
                "difficulty": task.difficulty, "success": ep.success, "steps": ep.steps,
                "end_reason": ep.end_reason, "final_distance": dist,
                "planning_times_s": ep.planning_times, "n_plans": len(ep.plans),
@@ -215,7 +219,8 @@ def cmd_plan(args) -> None:
                "n_blocked": ep.n_blocked, "messages": ep.messages,
                "picture": str(fig), "gif": str(gif)}
     write_json(out / f"summary_{args.planner}.json", summary)
-    print(f"{short_name(env_id)} {task.difficulty} seed {args.seed}, {args.planner}: "
+    which = f"seed {args.seed}" + ("" if args.case is None else f" case {args.case}")
+    print(f"{short_name(env_id)} {task.difficulty} {which}, {args.planner}: "
           f"{'success' if ep.success else 'failure'} in {ep.steps} steps "
           f"({ep.end_reason}), {len(ep.plans)} plans, "
           f"median planning {np.median(ep.planning_times or [0]):.2f} s; "
@@ -399,6 +404,10 @@ def add_parsers(sub) -> None:
     common(p)
     p.add_argument("--planner", default="elast", help=f"one of {names}")
     p.add_argument("--out", required=True)
+    p.add_argument("--case", type=int, default=None,
+                   help="rerun test case N of `elast evaluate --seed S` exactly (its task "
+                        "and planner seeds); without it the task and the planner both use "
+                        "--seed")
     p.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("evaluate", help="success rate over many test cases")

@@ -35,8 +35,8 @@ def test_plan_blocks_example(tmp_path):
 def test_cli_evaluate_and_plan(tmp_path):
     elast = [sys.executable, "-m", "elast_cli.main"]
     _run(elast + ["evaluate", "BlockS", "--planner", "elast", "--cases", "2", "--n-iter",
-                  "1500", "--difficulty", "easy", "--json", str(tmp_path / "e.json"),
-                  "--quiet"], tmp_path)
+                  "1500", "--difficulty", "easy", "--seed", "1", "--json",
+                  str(tmp_path / "e.json"), "--quiet"], tmp_path)
     res = json.loads((tmp_path / "e.json").read_text())
     assert res["n_cases"] == 2 and len(res["cases"]) == 2
     assert 0.0 <= res["success_rate"] <= 1.0 and res["planning_time_median_s"] > 0
@@ -44,6 +44,16 @@ def test_cli_evaluate_and_plan(tmp_path):
     _run(elast + ["plan", "BlockS", "--planner", "kpiece", "--difficulty", "easy", "--n-iter",
                   "800", "--out", str(tmp_path / "p")], tmp_path)
     assert (tmp_path / "p" / "episode_kpiece.gif").exists()
+    # `elast plan --case 1` replays case 1 of that evaluation: same task, same planner seeds
+    _run(elast + ["plan", "BlockS", "--planner", "elast", "--difficulty", "easy", "--n-iter",
+                  "1500", "--seed", "1", "--case", "1", "--out", str(tmp_path / "c")], tmp_path)
+    summary = json.loads((tmp_path / "c" / "summary_elast.json").read_text())
+    case = res["cases"][1]
+    assert summary["case_seed"] == case["seed"] == 100_001
+    assert (summary["success"], summary["steps"], summary["final_distance"]) == (
+        case["success"], case["steps"], case["final_distance"])
+    assert summary["planning_times_s"] and len(summary["planning_times_s"]) == len(
+        case["planning_times"])
 
 
 def test_cli_benchmark_builds_database(tmp_path):
