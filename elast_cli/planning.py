@@ -393,7 +393,8 @@ def add_parsers(sub) -> None:
         p.add_argument("--feedback", default=None, choices=["on", "off"],
                        help="the MPC loop's execution feedback: a step that fell far short "
                             "of the model's prediction blocks that transition for the rest "
-                            "of the episode (default: on for BlockParam8, off elsewhere)")
+                            "of the episode (default: on for BlockParam and BlockParam8, off "
+                            "elsewhere)")
         for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
                            ("elite", "elite size")):
             p.add_argument(f"--cem-{name}", type=int, default=None,

@@ -184,10 +184,12 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     # central block is as long as BlockS-hard's, and at 5000 no plan of 50 hard cases
     # reached the goal (case 0: approximate, 5 latent units short; exact at 10000)
     "BlockAsym": EnvDefaults(n_iter=10000, n_replan=25, n_max=100),
-    "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
-    # BlockParam8: execution feedback on (docs/MODELS.md, "BlockParam8"): the 16-d context
-    # vector cannot tell the dynamics where all eight obstacles lie, and without feedback
-    # every replan repeats the push into an obstacle the model does not see
+    # BlockParam and BlockParam8: execution feedback on (docs/PLANNER.md, "Execution
+    # feedback"): their obstacles change every episode and the model reads them only through
+    # the context, so where it gets one wrong (BlockParam8: an obstacle the 16-d context
+    # vector does not show; BlockParam seed 2: the wall's end taken as passable) every replan
+    # repeats the push into it. The fixed-scene tasks keep the paper's loop.
+    "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50, feedback=True),
     "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100, feedback=True),
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),

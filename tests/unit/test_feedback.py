@@ -85,8 +85,10 @@ def test_the_wrapped_model_says_no_to_blocked_transitions():
     assert tree.log_density(z, before.mean(0))[0] == BLOCKED_LOG_DENSITY
 
 
-def test_env_defaults_turn_feedback_on_for_blockparam8_only():
+def test_env_defaults_turn_feedback_on_for_the_varying_obstacle_tasks_only():
     assert MPCCfg.for_env("BlockParam8").feedback == FeedbackCfg()
-    assert MPCCfg.for_env("BlockS").feedback is None
+    assert MPCCfg.for_env("BlockParam").feedback == FeedbackCfg()
+    for fixed_scene in ("BlockS", "BlockAsym"):
+        assert MPCCfg.for_env(fixed_scene).feedback is None
     assert MPCCfg.for_env("BlockS", feedback=FeedbackCfg(radius=2.0)).feedback.radius == 2.0
     assert MPCCfg.for_env("BlockParam8", feedback=None).feedback is None
