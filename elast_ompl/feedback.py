@@ -159,7 +159,13 @@ class FeedbackModel:
     def __getattr__(self, name):  # latent_dim, action_dim, calibration, encode, ...
         # predict_mean_vjp too: collocation's gradients stay the wrapped model's (the
         # correction is a step function; its residuals still see it through predict)
-        return getattr(self._model, name)
+        attr = getattr(self._model, name)
+        if name == "predict_with_vjp":  # the fused pass: corrected prediction, plain VJP
+            def fused(z, a):
+                out, vjp = attr(z, a)
+                return self._stay_put(z, np.asarray(out)), vjp
+            return fused
+        return attr
 
     def observe(self, z: np.ndarray, a: np.ndarray, z_obs: np.ndarray) -> bool:
         """Record the executed step z --a--> z_obs if it fell short of the wrapped model's
@@ -182,7 +188,9 @@ class FeedbackModel:
         return out
 
     def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
-        out = np.asarray(self._model.predict(z, a))
+        return self._stay_put(z, np.asarray(self._model.predict(z, a)))
+
+    def _stay_put(self, z: np.ndarray, out: np.ndarray) -> np.ndarray:
         if (not self.stay_put or len(self.memory) == 0 or out.ndim != 3
                 or out.shape[1:] != np.shape(z)):
             return out

@@ -79,9 +79,9 @@ class NumpyEnsemble:
         self.layers = [(np.ascontiguousarray(w, np.float32), np.asarray(b, np.float32))
                        for w, b in layers]
         self.n_members = self.layers[0][0].shape[0]
-        # the transposed weights for mean_vjp's backward pass, contiguous once here rather
-        # than a strided view per call (collocation calls it 2000 times a query)
-        self._wt = [np.ascontiguousarray(np.swapaxes(w, 1, 2)) for w, _ in self.layers]
+        # the transposed weights of the backward pass (views: a contiguous copy is no faster
+        # and changes the products' last bits, so collocation's plans would change)
+        self._wt = [np.swapaxes(w, 1, 2) for w, _ in self.layers]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         last = len(self.layers) - 1
@@ -92,26 +92,38 @@ class NumpyEnsemble:
                 _leaky(x)
         return x
 
-    def mean_vjp(self, x: np.ndarray, g: np.ndarray,
-                 members: tuple[int, ...] | None = None) -> np.ndarray:
-        """g (B, out) -> (B, in): the gradient of g . mean over ``members`` of f_m(x)."""
+    def forward_for_vjp(self, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """x (B, in) -> ((M, B, out), the leaky-ReLU slopes ``vjp_from`` needs): the forward
+        pass of ``__call__`` (the same numbers) keeping what the backward pass reads."""
         slopes, h = [], x
         last = len(self.layers) - 1
         one, leak = np.float32(1.0), np.float32(0.2)
-        for i, (w, b) in enumerate(self.layers[:last]):
+        for i, (w, b) in enumerate(self.layers):
             h = np.matmul(h, w)
             h += b
-            slopes.append(np.where(h > 0, one, leak))  # the leaky ReLU's derivative
-            h *= slopes[-1]
+            if i < last:
+                slopes.append(np.where(h > 0, one, leak))  # the leaky ReLU's derivative
+                h *= slopes[-1]
+        return h, slopes
+
+    def vjp_from(self, slopes: list[np.ndarray], g: np.ndarray,
+                 members: tuple[int, ...] | None = None) -> np.ndarray:
+        """g (B, out) -> (B, in): the gradient of g . mean over ``members`` of f_m(x), x the
+        input of the ``forward_for_vjp`` call that gave ``slopes``."""
         sel = np.zeros(self.n_members, np.float32)
         idx = list(members) if members else list(range(self.n_members))
         sel[idx] = 1.0 / len(idx)
         gh = sel[:, None, None] * np.asarray(g, np.float32)[None]
-        for i in range(last, -1, -1):
-            if i < last:
+        for i in range(len(self.layers) - 1, -1, -1):
+            if i < len(slopes):
                 gh *= slopes[i]
             gh = np.matmul(gh, self._wt[i])
         return gh.sum(0)
+
+    def mean_vjp(self, x: np.ndarray, g: np.ndarray,
+                 members: tuple[int, ...] | None = None) -> np.ndarray:
+        """g (B, out) -> (B, in): the gradient of g . mean over ``members`` of f_m(x)."""
+        return self.vjp_from(self.forward_for_vjp(x)[1], g, members)
 
 
 def _check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
@@ -291,6 +303,32 @@ class TrainedLatentModel:
         gx = self._ensemble.mean_vjp(self._with_c(z, a), g, self._members)
         d = self.latent_dim
         return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(np.float32)
+
+    def predict_with_vjp(self, z: np.ndarray, a: np.ndarray):
+        """``predict(z, a)`` and, from the same forward pass, the VJP of its ensemble mean:
+        ``(out (M, B, D), vjp)`` with ``vjp(g (B, D)) -> (gz (B, D), ga (B, A))`` equal to
+        ``predict_mean_vjp(z, a, g)``. Collocation's loop needs both at every iteration;
+        one pass instead of two (and one glimpse read): 1.2-1.3x per query
+        (benchmarks/collocation_speed.py)."""
+        self._need_context()
+        z = _check_batch("z", z, self.latent_dim)
+        a = _check_batch("a", a, self.action_dim)
+        if len(z) != len(a):
+            raise ValueError(f"z and a batch sizes differ: {len(z)} vs {len(a)}")
+        out, slopes = self._ensemble.forward_for_vjp(self._with_c(z, a))
+        if self._members is not None:
+            out = out[list(self._members)]
+        out += z
+        _check_out("dynamics ensemble", out)
+        d, members = self.latent_dim, self._members
+
+        def vjp(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            g = _check_batch("g", g, d)
+            gx = self._ensemble.vjp_from(slopes, g, members)
+            return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(
+                np.float32)
+
+        return out, vjp
 
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         """(B,) log p(z'|z) up to a constant: NCE logit + log p_n(z'|z)."""

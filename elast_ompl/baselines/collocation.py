@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from elast_ompl.baselines.rollout import predict_mean, predict_mean_vjp, rollout_mean
+from elast_ompl.baselines.rollout import predict_mean, predict_mean_and_vjp, rollout_mean
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.protocols import Calibration, LatentModel
@@ -131,10 +131,10 @@ def collocation_plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray
     w_dyn = cfg.w_dyn_start
     for _ in range(cfg.iterations):
         prev = np.vstack([z0[None], z[:-1]])  # z_0..z_{H-1}
-        pred = predict_mean(model, prev, u)
+        pred, vjp = predict_mean_and_vjp(model, prev, u)
         r = z - pred  # dynamics residual (H, D)
         gz = (2 * w_dyn / d2) * r
-        gprev, gu = predict_mean_vjp(model, prev, u, -gz)
+        gprev, gu = vjp(-gz)
         gz[:-1] += gprev[1:]
         full = np.vstack([z0[None], z])
         step = np.diff(full, axis=0)  # (H, D)

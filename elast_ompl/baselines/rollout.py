@@ -7,6 +7,8 @@ A model may offer two optional methods beyond the LatentModel protocol (protocol
   one call (the trained model loops over H inside numpy, without per-step checks).
 - ``predict_mean_vjp(z: (B, D), a: (B, A), g: (B, D)) -> (gz: (B, D), ga: (B, A))``: the
   vector-Jacobian product of the ensemble-mean prediction, for collocation's gradients.
+- ``predict_with_vjp(z, a) -> (predict(z, a), vjp)``, ``vjp(g)`` as ``predict_mean_vjp(z, a,
+  g)``: both from one forward pass (collocation needs both at every iteration).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 
 from elast_ompl.protocols import LatentModel
 
-__all__ = ["rollout_mean", "predict_mean", "predict_mean_vjp"]
+__all__ = ["rollout_mean", "predict_mean", "predict_mean_vjp", "predict_mean_and_vjp"]
 
 
 def predict_mean(model: LatentModel, z: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -63,3 +65,21 @@ def predict_mean_vjp(model: LatentModel, z: np.ndarray, a: np.ndarray, g: np.nda
                                                                          xm[:, d:])
         gx[:, j] = np.einsum("bd,bd->b", g, diff) / (2 * eps)
     return gx[:, :d], gx[:, d:]
+
+
+def predict_mean_and_vjp(model: LatentModel, z: np.ndarray, a: np.ndarray):
+    """``(predict_mean(model, z, a), vjp)`` with ``vjp(g) = predict_mean_vjp(model, z, a, g)``:
+    from one forward pass when the model offers ``predict_with_vjp``, else two calls."""
+    fn = getattr(model, "predict_with_vjp", None)
+    if fn is None:
+        return predict_mean(model, z, a), lambda g: predict_mean_vjp(model, z, a, g)
+    out, vjp = fn(z, a)
+    out = np.asarray(out, np.float32)
+    if not np.isfinite(out).all():
+        raise FloatingPointError("the model's dynamics returned NaN/inf from finite inputs")
+
+    def _vjp(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        gz, ga = vjp(g)
+        return np.asarray(gz, np.float32), np.asarray(ga, np.float32)
+
+    return out.mean(0), _vjp

@@ -154,6 +154,33 @@ def test_trained_model_vjp_matches_finite_differences(tiny_bundle, single):
     assert np.abs(gz - g).max() > 1e-3 * scale  # the nets' part is not zero
 
 
+def test_fused_prediction_and_vjp_are_the_separate_calls(tiny_bundle):
+    """Collocation's one-pass ``predict_with_vjp`` gives exactly ``predict`` and
+    ``predict_mean_vjp`` (bit for bit: the seeds of a grid row must not depend on which ran),
+    and through the execution-feedback wrapper the prediction is the corrected one."""
+    from elast_ompl.baselines.rollout import predict_mean_and_vjp
+    from elast_ompl.feedback import FeedbackCfg, FeedbackModel
+
+    base = load_bundle(tiny_bundle)
+    rng = np.random.default_rng(5)
+    z = rng.normal(size=(9, base.latent_dim)).astype(np.float32)
+    a = rng.uniform(base.action_low, base.action_high, (9, base.action_dim)).astype(np.float32)
+    g = rng.normal(size=(9, base.latent_dim)).astype(np.float32)
+    for model in (base, base.single_member(2)):
+        out, vjp = model.predict_with_vjp(z, a)
+        assert np.array_equal(out, model.predict(z, a))
+        for x, y in zip(vjp(g), model.predict_mean_vjp(z, a, g)):
+            assert x.dtype == np.float32 and np.array_equal(x, y)
+    fb = FeedbackModel(base, FeedbackCfg(), stay_put=True)
+    step = base.predict(z[:1], a[:1]).mean(0)[0] - z[0]
+    assert fb.memory.observe(z[0], z[0] + step, z[0])  # that push went nowhere
+    mean, vjp = predict_mean_and_vjp(fb, z, a)
+    assert np.array_equal(mean, fb.predict(z, a).mean(0))
+    np.testing.assert_allclose(mean[0], z[0], atol=1e-6)  # the recorded push stays put
+    assert not np.array_equal(mean, base.predict(z, a).mean(0))
+    assert np.array_equal(vjp(g)[0], base.predict_mean_vjp(z, a, g)[0])
+
+
 def test_context_bundle(tmp_path, dot_ctx_data):
     out = tmp_path / "ctx"
     train(dot_ctx_data, out, profile("tiny", use_context=True), progress=False)
