@@ -134,8 +134,9 @@ class CaseResult:
 
 def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int,
             keep_observations: bool = False, feedback: str | None = None,
-            **planner_overrides):
-    """The MPCCfg of a command; ``feedback`` "on"/"off" overrides the env's default."""
+            shortcut: int | None = None, **planner_overrides):
+    """The MPCCfg of a command; ``feedback`` "on"/"off" overrides the env's default,
+    ``shortcut`` the executor's look-ahead (``MPCCfg.shortcut``)."""
     from elast_ompl import ElastCfg, MPCCfg
     from elast_ompl.feedback import FeedbackCfg
     short = short_name(env_id)
@@ -147,6 +148,11 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
         if feedback not in ("on", "off"):
             raise SystemExit(f"error: --feedback takes 'on' or 'off', not {feedback!r}")
         extra["feedback"] = FeedbackCfg() if feedback == "on" else None
+    if shortcut is not None:
+        if shortcut < 1:
+            raise SystemExit(f"error: --shortcut must be >= 1 (1: steer to the next waypoint "
+                             f"only), got {shortcut}")
+        extra["shortcut"] = int(shortcut)
     return MPCCfg.for_env(short, planner=base, time_limit=time_limit, seed=seed,
                           keep_observations=keep_observations, **extra)
 
@@ -193,7 +199,7 @@ def cmd_plan(args) -> None:
     planner = _planner(args.planner)
     _check_ablation(planner, args)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
-                  feedback=args.feedback, **planner_overrides(args))
+                  feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     out = Path(args.out)
@@ -234,13 +240,14 @@ def cmd_plan(args) -> None:
 def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty: str | None,
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
              controller=None, first_case: int = 0, feedback: str | None = None,
-             **planner_overrides) -> dict:
+             shortcut: int | None = None, **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
     i from ``first_case``); a baseline runs through its ``controller`` (make_controller)."""
     from tqdm.auto import tqdm
 
     import envs
-    cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, **planner_overrides)
+    cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, shortcut=shortcut,
+                  **planner_overrides)
     single_thread()
     env = envs.make(env_id)
     rows: list[CaseResult] = []
@@ -264,7 +271,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "env_id": env_id, "planner": planner, "difficulty": difficulty, "seed": seed,
         "n_cases": cases, "first_case": first_case, "n_iter": cfg.planner.n_iter,
         "time_limit_s": time_limit,
-        "n_replan": cfg.n_replan, "n_max": cfg.n_max,
+        "n_replan": cfg.n_replan, "n_max": cfg.n_max, "shortcut": cfg.shortcut,
         "success_rate": float(succ.mean()) if len(succ) else 0.0,
         "steps_success_mean": float(np.mean(steps_ok)) if steps_ok else None,
         "planning_time_median_s": float(np.median(times)) if len(times) else None,
@@ -308,7 +315,7 @@ def evaluate_from_args(args) -> dict:
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
                    progress=not args.quiet, controller=controller,
                    first_case=args.first_case, feedback=args.feedback,
-                   **planner_overrides(args))
+                   shortcut=getattr(args, "shortcut", None), **planner_overrides(args))
     res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
     return res
@@ -325,7 +332,7 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
                   if planner in BASELINES else None)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
                   keep_observations=keep_observations, feedback=getattr(args, "feedback", None),
-                  **planner_overrides(args))
+                  shortcut=getattr(args, "shortcut", None), **planner_overrides(args))
     single_thread()
     env = envs.make(env_id)
     try:
@@ -353,9 +360,11 @@ def cmd_evaluate(args) -> None:
 def cmd_benchmark(args) -> None:
     import envs
     from elast_cli.ompl_bench import run_benchmark
-    if getattr(args, "feedback", None) is not None:
-        raise SystemExit("error: --feedback belongs to MPC episodes (elast plan, elast "
-                         "evaluate); a benchmark plans single queries, with nothing executed")
+    for flag in ("feedback", "shortcut"):
+        if getattr(args, flag, None) is not None:
+            raise SystemExit(f"error: --{flag} belongs to MPC episodes (elast plan, elast "
+                             "evaluate); a benchmark plans single queries, with nothing "
+                             "executed")
     env_id = resolve_env(args.env)
     model = load_model(env_id, args.model)
     planners = [_planner(p) for p in args.planners.split(",") if p]
@@ -395,6 +404,10 @@ def add_parsers(sub) -> None:
                             "of the model's prediction blocks that transition for the rest "
                             "of the episode (default: on for BlockParam and BlockParam8, off "
                             "elsewhere)")
+        p.add_argument("--shortcut", type=int, default=None,
+                       help="the executor steers to the furthest of the next N waypoints "
+                            "that is one executable step away (default 4; 1: every waypoint "
+                            "in turn, as the paper's loop)")
         for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
                            ("elite", "elite size")):
             p.add_argument(f"--cem-{name}", type=int, default=None,

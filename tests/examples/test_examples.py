@@ -80,12 +80,16 @@ def test_cli_errors_are_clear(tmp_path):
     r = subprocess.run(elast + ["benchmark", "BlockS", "--feedback", "on", "--out", "b"],
                        cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode != 0 and "--feedback belongs to MPC episodes" in (r.stderr + r.stdout)
+    r = subprocess.run(elast + ["evaluate", "BlockS", "--shortcut", "0", "--cases", "1"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode != 0 and "--shortcut must be >= 1" in (r.stderr + r.stdout)
 
 
 @pytest.mark.parametrize("extra", [
     ["--planner", "cem", "--cem-iterations", "2", "--cem-candidates", "64", "--cem-elite", "8"],
     ["--planner", "gcbc"],
     ["--planner", "elast", "--ablation", "no_rewire", "--n-iter", "1500"],
+    ["--planner", "elast", "--shortcut", "1", "--n-iter", "1500"],
 ])
 def test_cli_evaluate_baselines_and_ablations(tmp_path, extra):
     elast = [sys.executable, "-m", "elast_cli.main"]
@@ -95,6 +99,7 @@ def test_cli_evaluate_baselines_and_ablations(tmp_path, extra):
     assert res["planner"] == extra[1] and len(res["cases"]) == 1
     if "--ablation" in extra:
         assert res["planner_cfg"]["rewire"] is False and res["ablation"] == "no_rewire"
+    assert res["shortcut"] == (1 if "--shortcut" in extra else 4)
     if extra[1] == "cem":
         assert res["planner_cfg"]["iterations"] == 2 and res["planner_cfg"]["horizon"] == 50
 

@@ -146,3 +146,20 @@ def test_feedback_replans_a_trajectory_optimiser_on_the_corrected_model():
             assert res.n_blocked >= 1 and len(res.plans) >= res.n_blocked  # one replan each
     # blind CEM pushes straight into the wall; with feedback it climbs along it
     assert best_y[False] < -0.3 and best_y[True] > 0.0
+
+
+def test_shortcut_one_steers_to_every_waypoint(fake):
+    """``MPCCfg.shortcut``: the executor steers to the furthest of the next ``shortcut``
+    waypoints that is one executable step away; with 1, to the next waypoint only."""
+    from elast_ompl.mpc import _choose_target
+    from elast_ompl.planner.transitions import TransitionChecker
+
+    checker = TransitionChecker(fake, ElastCfg())
+    # a free straight line below the wall, waypoints a fifth of one action apart
+    step = fake.world.step / 5  # four waypoints: 0.8 of one full action
+    pos = np.stack([np.linspace(-0.6, -0.6 + 8 * step, 9), np.full(9, -0.8)], 1)
+    path = fake.embed(pos).astype(np.float32)
+    far, _ = _choose_target(fake, checker, path[0], path, 0, 4)
+    near, _ = _choose_target(fake, checker, path[0], path, 0, 1)
+    assert (far, near) == (4, 1)
+    assert _choose_target(fake, checker, path[6], path, 6, 4)[0] == 8  # capped at the end
