@@ -113,3 +113,12 @@ def test_cli_baseline_errors(tmp_path):
     r = subprocess.run(elast + ["evaluate", "BlockS", "--planner", "cem", "--cem-elite", "5000",
                                 "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode != 0 and "elite" in r.stderr
+
+
+def test_rewire_path_cost_example(tmp_path):
+    r = _run([sys.executable, str(ROOT / "examples" / "rewire_path_cost.py"), "--queries", "2"],
+             tmp_path)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["queries"] == 2
+    for label in ("rewiring", "no rewiring"):
+        assert 0 <= out[label]["exact"] <= 2 and out[label]["latent_cost_mean"] > 0
