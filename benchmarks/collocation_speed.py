@@ -2,8 +2,9 @@
 
     python benchmarks/collocation_speed.py [--iterations 2000] [--repeats 3]
 
-For the shipped BlockS and BlockParam8 bundles (BlockParam8 with its context glimpse and
-the execution-feedback wrapper the grid uses there), plans one query of a test case twice
+For the shipped BlockS and BlockParam8 bundles (BlockParam8 with its context glimpse, inside
+the execution-feedback wrapper the grid uses there, its memory empty as at a query before any
+blocked step; the corrected path is checked in tests/training), plans one query of a test case twice
 per repeat: with the model's ``predict_with_vjp`` (one forward pass per Adam iteration, the
 default) and through a wrapper that hides it (``predict`` then ``predict_mean_vjp``: two
 forward passes, the code before the fused pass). Prints the median seconds of each, their

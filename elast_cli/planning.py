@@ -271,7 +271,8 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "env_id": env_id, "planner": planner, "difficulty": difficulty, "seed": seed,
         "n_cases": cases, "first_case": first_case, "n_iter": cfg.planner.n_iter,
         "time_limit_s": time_limit,
-        "n_replan": cfg.n_replan, "n_max": cfg.n_max, "shortcut": cfg.shortcut,
+        "n_replan": cfg.n_replan, "n_max": cfg.n_max,
+        "shortcut": cfg.shortcut if controller is None else None,  # the tree planners' executor
         "success_rate": float(succ.mean()) if len(succ) else 0.0,
         "steps_success_mean": float(np.mean(steps_ok)) if steps_ok else None,
         "planning_time_median_s": float(np.median(times)) if len(times) else None,
@@ -287,6 +288,9 @@ def _check_ablation(planner: str, args) -> None:
     if getattr(args, "ablation", None) and planner in BASELINES:
         raise SystemExit(f"error: --ablation changes ELAST's planner; it does not apply to "
                          f"the {planner} baseline")
+    if getattr(args, "shortcut", None) is not None and planner in BASELINES:
+        raise SystemExit(f"error: --shortcut is the tree planners' executor (ELAST, rrt, est, "
+                         f"kpiece); the {planner} baseline executes its own actions")
 
 
 def planner_cfg_from_args(args) -> dict:
@@ -383,6 +387,18 @@ def cmd_benchmark(args) -> None:
     print(json.dumps(r, indent=1))
 
 
+def _positive_int(text: str) -> int:
+    import argparse
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (1: steer to the next waypoint only), "
+                                         f"got {n}")
+    return n
+
+
 def add_parsers(sub) -> None:
     def common(p, cases=False):
         p.add_argument("env")
@@ -404,7 +420,7 @@ def add_parsers(sub) -> None:
                             "of the model's prediction blocks that transition for the rest "
                             "of the episode (default: on for BlockParam and BlockParam8, off "
                             "elsewhere)")
-        p.add_argument("--shortcut", type=int, default=None,
+        p.add_argument("--shortcut", type=_positive_int, default=None,
                        help="the executor steers to the furthest of the next N waypoints "
                             "that is one executable step away (default 4; 1: every waypoint "
                             "in turn, as the paper's loop)")
@@ -419,9 +435,11 @@ def add_parsers(sub) -> None:
     p.add_argument("--planner", default="elast", help=f"one of {names}")
     p.add_argument("--out", required=True)
     p.add_argument("--case", type=int, default=None,
-                   help="rerun test case N of `elast evaluate --seed S` exactly (its task "
-                        "and planner seeds); without it the task and the planner both use "
-                        "--seed")
+                   help="rerun test case N of `elast evaluate --seed S` (its task and planner "
+                        "seeds; the same episode given the same --model, --difficulty, "
+                        "--n-iter, --ablation, --feedback and --shortcut, and an iteration "
+                        "budget: under --time-limit plans depend on the machine's speed); "
+                        "without it the task and the planner both use --seed")
     p.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("evaluate", help="success rate over many test cases")

@@ -142,7 +142,8 @@ class FeedbackModel:
     it in ``memory`` when it fell short. For the transitions a record blocks,
     ``log_density`` is ``BLOCKED_LOG_DENSITY``: the planners that test the density (ELAST,
     the stock planners, the executor's shortcut test) reject them. With ``stay_put``,
-    ``predict``/``rollout`` also keep the latent where it is, as the system did: for the
+    ``predict``/``rollout`` (and the prediction of the fused ``predict_with_vjp``) also keep
+    the latent where it is, as the system did: for the
     trajectory optimisers, which do not test the density (for the tree planners a
     prediction that goes nowhere would pass the density test as a zero-length motion, so
     they get the plain prediction and the density says no). Everything else is the

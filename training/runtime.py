@@ -300,6 +300,8 @@ class TrainedLatentModel:
         z = _check_batch("z", z, self.latent_dim)
         a = _check_batch("a", a, self.action_dim)
         g = _check_batch("g", g, self.latent_dim)
+        if not len(z) == len(a) == len(g):
+            raise ValueError(f"z, a and g batch sizes differ: {len(z)}, {len(a)}, {len(g)}")
         gx = self._ensemble.mean_vjp(self._with_c(z, a), g, self._members)
         d = self.latent_dim
         return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(np.float32)
@@ -324,6 +326,8 @@ class TrainedLatentModel:
 
         def vjp(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             g = _check_batch("g", g, d)
+            if len(g) != len(z):
+                raise ValueError(f"g must have one row per transition: {len(z)}, got {len(g)}")
             gx = self._ensemble.vjp_from(slopes, g, members)
             return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(
                 np.float32)

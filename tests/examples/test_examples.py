@@ -82,7 +82,7 @@ def test_cli_errors_are_clear(tmp_path):
     assert r.returncode != 0 and "--feedback belongs to MPC episodes" in (r.stderr + r.stdout)
     r = subprocess.run(elast + ["evaluate", "BlockS", "--shortcut", "0", "--cases", "1"],
                        cwd=tmp_path, capture_output=True, text=True)
-    assert r.returncode != 0 and "--shortcut must be >= 1" in (r.stderr + r.stdout)
+    assert r.returncode != 0 and "must be >= 1" in (r.stderr + r.stdout)
 
 
 @pytest.mark.parametrize("extra", [
@@ -99,7 +99,8 @@ def test_cli_evaluate_baselines_and_ablations(tmp_path, extra):
     assert res["planner"] == extra[1] and len(res["cases"]) == 1
     if "--ablation" in extra:
         assert res["planner_cfg"]["rewire"] is False and res["ablation"] == "no_rewire"
-    assert res["shortcut"] == (1 if "--shortcut" in extra else 4)
+    assert res["shortcut"] == (1 if "--shortcut" in extra else
+                               4 if extra[1] == "elast" else None)  # baselines: not theirs
     if extra[1] == "cem":
         assert res["planner_cfg"]["iterations"] == 2 and res["planner_cfg"]["horizon"] == 50
 
@@ -113,6 +114,9 @@ def test_cli_baseline_errors(tmp_path):
     r = subprocess.run(elast + ["evaluate", "BlockS", "--planner", "cem", "--cem-elite", "5000",
                                 "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode != 0 and "elite" in r.stderr
+    r = subprocess.run(elast + ["evaluate", "BlockS", "--planner", "cem", "--shortcut", "1",
+                                "--cases", "1"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode != 0 and "--shortcut is the tree planners' executor" in r.stderr
 
 
 def test_rewire_path_cost_example(tmp_path):

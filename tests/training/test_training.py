@@ -126,7 +126,7 @@ def test_trained_model_satisfies_protocol(tiny_bundle):
 @pytest.mark.parametrize("single", [False, True])
 def test_trained_model_vjp_matches_finite_differences(tiny_bundle, single):
     """Collocation's gradients: the bundle's analytic VJP of the ensemble mean (all members,
-    and one member as the D.3 ablation uses) against central differences in float64."""
+    and one member as the D.3 ablation uses) against float32 central differences (eps 1e-2)."""
     from elast_ompl.baselines.rollout import predict_mean_vjp
 
     model = load_bundle(tiny_bundle)
@@ -273,6 +273,14 @@ def test_glimpse_bundle(tmp_path, dot_ctx_data, caplog, monkeypatch):
     assert x.shape[1] == 16 + 2 + 16 + 25
     np.testing.assert_array_equal(x[:, -25:], model._glimpse.features(z[:-1], model._gmap))
     assert np.isfinite(model.predict(z[:-1], a)).all()
+    # collocation's fused pass reads the same window: the same numbers as the two calls
+    out, vjp = model.predict_with_vjp(z[:-1], a)
+    assert np.array_equal(out, model.predict(z[:-1], a))
+    g = np.ones_like(z[:-1])
+    for x1, x2 in zip(vjp(g), model.predict_mean_vjp(z[:-1], a, g)):
+        assert np.array_equal(x1, x2)
+    with pytest.raises(ValueError, match="one row per transition"):
+        vjp(g[:1])
     assert np.isfinite(model.log_density(z[:-1], z[1:])).all()
     # the window is part of the input: another scene at the same latents, other predictions
     other = model.bind_context(np.full_like(dot_ctx_data.context_images[0], 30))
