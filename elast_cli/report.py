@@ -655,6 +655,20 @@ def make_report_figures(store: GridStore, img_dir: Path, *, cases: int = 100,
 
 
 # --- the command -------------------------------------------------------------------
+FIGURE_INDEX = "report_figures.json"  # {caption: path relative to docs/}, beside the images
+
+
+def _drawn_figures(index: Path) -> dict | None:
+    """The captions and pictures of the last `--figures` run (RESULTS.md keeps listing
+    them when a later run only refreshes the tables), without any picture since deleted."""
+    try:
+        figs = json.loads(index.read_text())
+    except (OSError, ValueError):
+        return None
+    root = index.parent.parent
+    return {cap: p for cap, p in figs.items() if (root / p).exists()} or None
+
+
 def cmd_report(args) -> None:
     cells = build_grid(tasks=args.tasks.split(",") if args.tasks else None,
                        methods=args.methods.split(",") if args.methods else None,
@@ -673,10 +687,16 @@ def cmd_report(args) -> None:
         if args.dry_run:
             print(json.dumps(summary, indent=1))
             return
-    figs = None
+    img_dir = Path(args.out).parent / "img"
+    index = img_dir / FIGURE_INDEX
     if args.figures:
-        figs = make_report_figures(store, Path(args.out).parent / "img", cases=args.cases,
-                                   chunk=args.chunk)
+        figs = make_report_figures(store, img_dir, cases=args.cases, chunk=args.chunk)
+        img_dir.mkdir(parents=True, exist_ok=True)
+        tmp = index.with_suffix(".tmp")
+        tmp.write_text(json.dumps(figs, indent=1))
+        tmp.replace(index)
+    else:  # the figures drawn last, while their pictures are still there
+        figs = _drawn_figures(index)
     # RESULTS.md always describes the whole grid from what is stored, whatever part of it
     # this run was told to run (--tasks/--methods/--seeds only choose what runs)
     filtered = args.tasks or args.methods or args.no_sweeps or args.seeds != ",".join(
