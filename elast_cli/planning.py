@@ -148,10 +148,7 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
         if feedback not in ("on", "off"):
             raise SystemExit(f"error: --feedback takes 'on' or 'off', not {feedback!r}")
         extra["feedback"] = FeedbackCfg() if feedback == "on" else None
-    if shortcut is not None:
-        if shortcut < 1:
-            raise SystemExit(f"error: --shortcut must be >= 1 (1: steer to the next waypoint "
-                             f"only), got {shortcut}")
+    if shortcut is not None:  # the parser checks it (_positive_int), MPCCfg too
         extra["shortcut"] = int(shortcut)
     return MPCCfg.for_env(short, planner=base, time_limit=time_limit, seed=seed,
                           keep_observations=keep_observations, **extra)

@@ -92,8 +92,8 @@ class MPCCfg:
     feedback: FeedbackCfg | None = None
 
     def __post_init__(self) -> None:
-        if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps) < 1:
-            raise ValueError("n_replan, n_max, lookahead and stall_steps must be >= 1")
+        if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps, self.shortcut) < 1:
+            raise ValueError("n_replan, n_max, lookahead, stall_steps and shortcut must be >= 1")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError("time_limit must be positive or None")
 

@@ -259,18 +259,30 @@ class TrainedLatentModel:
                                                                           np.float32)
         return _check_out("encoder", z)
 
-    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """z: (B, D), a: (B, A) -> (M, B, D) next latents of every member."""
+    def _dynamics_inputs(self, z: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._need_context()
         z = _check_batch("z", z, self.latent_dim)
         a = _check_batch("a", a, self.action_dim)
         if len(z) != len(a):
             raise ValueError(f"z and a batch sizes differ: {len(z)} vs {len(a)}")
-        out = self._ensemble(self._with_c(z, a))
+        return z, a
+
+    def _next_latents(self, out: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The ensemble's (M, B, D) offsets -> the members' next latents."""
         if self._members is not None:
             out = out[list(self._members)]
         out += z
         return _check_out("dynamics ensemble", out)
+
+    def _split_vjp(self, g: np.ndarray, gx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nets' input gradient -> (gz, ga) of z + mean f_m(z, a)."""
+        d = self.latent_dim
+        return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(np.float32)
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """z: (B, D), a: (B, A) -> (M, B, D) next latents of every member."""
+        z, a = self._dynamics_inputs(z, a)
+        return self._next_latents(self._ensemble(self._with_c(z, a)), z)
 
     def rollout(self, z0: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Ensemble-mean rollouts: z0 (B, D), actions (B, H, A) -> (B, H + 1, D), in one
@@ -302,9 +314,7 @@ class TrainedLatentModel:
         g = _check_batch("g", g, self.latent_dim)
         if not len(z) == len(a) == len(g):
             raise ValueError(f"z, a and g batch sizes differ: {len(z)}, {len(a)}, {len(g)}")
-        gx = self._ensemble.mean_vjp(self._with_c(z, a), g, self._members)
-        d = self.latent_dim
-        return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(np.float32)
+        return self._split_vjp(g, self._ensemble.mean_vjp(self._with_c(z, a), g, self._members))
 
     def predict_with_vjp(self, z: np.ndarray, a: np.ndarray):
         """``predict(z, a)`` and, from the same forward pass, the VJP of its ensemble mean:
@@ -312,25 +322,15 @@ class TrainedLatentModel:
         ``predict_mean_vjp(z, a, g)``. Collocation's loop needs both at every iteration;
         one pass instead of two (and one glimpse read): 1.2-1.3x per query
         (benchmarks/collocation_speed.py)."""
-        self._need_context()
-        z = _check_batch("z", z, self.latent_dim)
-        a = _check_batch("a", a, self.action_dim)
-        if len(z) != len(a):
-            raise ValueError(f"z and a batch sizes differ: {len(z)} vs {len(a)}")
-        out, slopes = self._ensemble.forward_for_vjp(self._with_c(z, a))
-        if self._members is not None:
-            out = out[list(self._members)]
-        out += z
-        _check_out("dynamics ensemble", out)
-        d, members = self.latent_dim, self._members
+        z, a = self._dynamics_inputs(z, a)
+        offsets, slopes = self._ensemble.forward_for_vjp(self._with_c(z, a))
+        out = self._next_latents(offsets, z)
 
         def vjp(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            g = _check_batch("g", g, d)
+            g = _check_batch("g", g, self.latent_dim)
             if len(g) != len(z):
                 raise ValueError(f"g must have one row per transition: {len(z)}, got {len(g)}")
-            gx = self._ensemble.vjp_from(slopes, g, members)
-            return (g + gx[:, :d]).astype(np.float32), gx[:, d:d + self.action_dim].astype(
-                np.float32)
+            return self._split_vjp(g, self._ensemble.vjp_from(slopes, g, self._members))
 
         return out, vjp
 

@@ -163,3 +163,9 @@ def test_shortcut_one_steers_to_every_waypoint(fake):
     near, _ = _choose_target(fake, checker, path[0], path, 0, 1)
     assert (far, near) == (4, 1)
     assert _choose_target(fake, checker, path[6], path, 6, 4)[0] == 8  # capped at the end
+
+
+@pytest.mark.parametrize("field", ["n_replan", "n_max", "lookahead", "stall_steps", "shortcut"])
+def test_mpc_cfg_refuses_counts_below_one(field):
+    with pytest.raises(ValueError, match=field):
+        MPCCfg(**{field: 0})
