@@ -9,19 +9,117 @@ import sys
 from pathlib import Path
 
 __all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
-           "write_json", "setup_logging"]
+           "write_json", "setup_logging", "UsageError", "count", "non_negative", "seconds",
+           "check_out_dir", "check_out_file", "check_difficulty"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
 MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))
 
 
+class UsageError(Exception):
+    """A command line that cannot mean anything: `elast` prints ``error: <message>`` and
+    exits with status 2 before any work starts (a failure while working exits with 1)."""
+
+
 def resolve_env(name: str) -> str:
-    """Full env id for a short name or id; unknown names exit with the known ones listed."""
+    """Full env id for a short name or id; an unknown name is a UsageError listing the
+    known ones."""
     import envs
     try:
         return envs.resolve_env_id(name)
     except (KeyError, ValueError) as e:
-        raise SystemExit(f"error: {e}") from None
+        raise UsageError(str(e)) from None
+
+
+# --- argparse types: a bad value is refused by the parser (exit 2) naming the flag -------
+def _int(text: str) -> int:
+    import argparse
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def count(text: str) -> int:
+    """An argparse type: an integer >= 1 (cases, episodes, runs, iterations)."""
+    import argparse
+    n = _int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def non_negative(text: str) -> int:
+    """An argparse type: an integer >= 0 (seeds, case indices)."""
+    import argparse
+    n = _int(text)
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
+
+
+def seconds(text: str) -> float:
+    """An argparse type: a positive, finite number of seconds."""
+    import argparse
+    import math
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < v < math.inf:
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return v
+
+
+def check_out_dir(path: str | Path, flag: str) -> Path:
+    """A directory to write into: refused if it is an existing file or cannot be made
+    (checked before any work, so nothing finished is lost at the end)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {p}: is a file, not a directory; give a directory path")
+    _check_writable(p if p.exists() else _existing_parent(p), flag, p)
+    return p
+
+
+def check_out_file(path: str | Path, flag: str) -> Path:
+    """A file to write: refused if it is an existing directory or its folder cannot be
+    made or written."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{flag} {p}: is a directory; give a file path (e.g. {p}/out.json)")
+    parent = p.parent if p.parent.exists() else _existing_parent(p.parent)
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {p}: {parent} is a file, not a directory")
+    _check_writable(parent, flag, p)
+    return p
+
+
+def _existing_parent(p: Path) -> Path:
+    p = p.absolute()
+    while not p.exists():
+        p = p.parent
+    return p
+
+
+def _check_writable(existing: Path, flag: str, target: Path) -> None:
+    if existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {target}: {existing} is not writable; choose another path")
+    if not existing.is_dir():
+        raise UsageError(f"{flag} {target}: {existing} is a file, not a directory")
+
+
+def check_difficulty(env_id: str, difficulty: str | None) -> str | None:
+    """``difficulty`` in lower case if the environment has it (None: its default);
+    otherwise a UsageError naming the environment's difficulties."""
+    if difficulty is None:
+        return None
+    import envs
+    known = envs.difficulties(env_id)
+    d = difficulty.strip().lower()
+    if d not in known:
+        raise UsageError(f"--difficulty {difficulty!r}: {short_name(env_id)} has "
+                         f"{', '.join(known)}")
+    return d
 
 
 def short_name(env_id: str) -> str:
@@ -39,9 +137,9 @@ def load_model(env_id: str, model: str | None):
     path = Path(model) if model else default_model_path(env_id)
     if model is None and not (path / "config.json").exists():
         raise SystemExit(
-            f"no model is shipped for {env_id} (looked in {path}); train one:\n"
-            f"  elast collect {short_name(env_id)} --out data/{short_name(env_id)}\n"
-            f"  elast train {short_name(env_id)} --data data/{short_name(env_id)} "
+            f"error: no model is shipped for {env_id} (looked in {path}); train one: "
+            f"elast collect {short_name(env_id)} --out data/{short_name(env_id)} && "
+            f"elast train {short_name(env_id)} --data data/{short_name(env_id)} "
             f"--out models/{short_name(env_id)}")
     try:
         return load_bundle(path, env_id=env_id)

@@ -8,10 +8,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 
-from elast_cli.common import load_model, resolve_env, setup_logging, write_json
+from elast_cli.common import (
+    UsageError,
+    check_out_dir,
+    check_out_file,
+    count,
+    load_model,
+    non_negative,
+    resolve_env,
+    setup_logging,
+    write_json,
+)
 
 __all__ = ["main"]
 
@@ -19,6 +30,7 @@ __all__ = ["main"]
 def cmd_collect(args) -> None:
     import envs
     env_id = resolve_env(args.env)
+    check_out_dir(args.out, "--out")
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
                      progress=not args.quiet, overwrite=args.overwrite)
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
@@ -28,6 +40,7 @@ def cmd_train(args) -> None:
     import envs
     from training import BundleError, as_training_data, profile, train
     env_id = resolve_env(args.env)
+    check_out_dir(args.out, "--out")
     try:
         ds = envs.load_dataset(args.data, env_id)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
@@ -77,6 +90,8 @@ def cmd_diagnose(args) -> None:
     import envs
     from elast_cli.diagnose import diagnose
     env_id = resolve_env(args.env)
+    if args.json:
+        check_out_file(args.json, "--json")
     model = load_model(env_id, args.model)
     with tempfile.TemporaryDirectory() as tmp:
         envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
@@ -95,18 +110,25 @@ def cmd_diagnose(args) -> None:
     print(json.dumps(out, indent=1))
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a refusal in one line: ``error: <what> (elast CMD -h: usage)``."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {message} ({self.prog} -h shows the usage)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="elast", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(prog="elast", description=__doc__,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     c = sub.add_parser("collect", help="collect a random-policy dataset")
     c.add_argument("env")
     c.add_argument("--out", required=True)
-    c.add_argument("--episodes", type=int, default=None,
+    c.add_argument("--episodes", type=count, default=None,
                    help="trajectories (default: appendix Table 4/5 size)")
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--seed", type=non_negative, default=0)
     c.add_argument("--overwrite", action="store_true")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=cmd_collect)
@@ -115,11 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("env")
     t.add_argument("--data", required=True)
     t.add_argument("--out", required=True)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=non_negative, default=0)
     t.add_argument("--profile", choices=["quick", "paper"], default="quick")
     t.add_argument("--encoder", choices=["cpc", "vae", "vae_dyn"], default="cpc",
                    help="cpc (ELAST) or a beta-VAE ablation (appendix D.1)")
-    t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--threads", type=count, default=None)
     t.add_argument("--overwrite", action="store_true")
     t.add_argument("--reuse-representation", metavar="BUNDLE", default=None,
                    help="take the context AE and encoder of BUNDLE (same dataset, same "
@@ -135,9 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--model", required=True,
                    help="the bundle; the baseline is stored in BUNDLE/baselines/KIND")
     b.add_argument("--kind", choices=["gcbc", "visual_gcbc"], required=True)
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--seed", type=non_negative, default=0)
     b.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    b.add_argument("--threads", type=int, default=None)
+    b.add_argument("--threads", type=count, default=None)
     b.add_argument("--overwrite", action="store_true")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_train_baseline)
@@ -146,8 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("env")
     d.add_argument("--model", default=None)
     d.add_argument("--json", default=None)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--episodes", type=int, default=300)
+    d.add_argument("--seed", type=non_negative, default=0)
+    d.add_argument("--episodes", type=count, default=300)
     d.add_argument("--tau-t", type=int, choices=[1, 2, 3, 5], default=2)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_diagnose)
@@ -158,11 +180,57 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop(signum, frame):  # SIGTERM ends a command like Ctrl-C: stop, keep what is done
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one `elast` command; returns its exit status. A bad command line is one
+    ``error:`` line and status 2, a failure while working one line and status 1, an
+    interruption (Ctrl-C, SIGTERM) one line and 130; ``-v`` shows the traceback."""
+    parser = build_parser()
+    args = parser.parse_args(argv)  # argparse's own refusals: usage, one line, status 2
     setup_logging(args.verbose)
-    args.func(args)
+    old = signal.signal(signal.SIGTERM, _stop)
+    try:
+        args.func(args)
+    except UsageError as e:
+        if args.verbose:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        if args.verbose:
+            raise
+        print(f"error: {parser.prog} {args.cmd} interrupted; "
+              f"{RESUME_HINT.get(args.cmd, 'nothing was left half-written')}", file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - one line for the user; -v for the traceback
+        if args.verbose:
+            raise
+        print(f"error: {_one_line(e)} (elast -v {args.cmd} ... shows the traceback)",
+              file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, old)
     return 0
+
+
+#: what an interrupted command left, and how to go on
+RESUME_HINT = {
+    "collect": "finished shards are kept; rerun the same command to resume",
+    "train": "checkpoints are kept; rerun the same command to resume",
+    "train-baseline": "checkpoints are kept; rerun the same command to resume",
+    "report": "finished chunks are kept; rerun the same command to resume",
+}
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if isinstance(e, (ValueError, OSError, RuntimeError)) else (
+        f"{type(e).__name__}: {text}")
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
         bench = ot.Benchmark(prob.ss, f"{short} latent query")
         made = []
         for name in planners:
-            p = make_planner(name, prob.si, model, cfg)
+            p = make_planner(name, prob.si, model, cfg, builtin_checker=prob.builtin_checker)
             made.append(p)
             bench.addPlanner(p)
 

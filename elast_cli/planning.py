@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -13,16 +14,25 @@ from pathlib import Path
 import numpy as np
 
 from elast_cli.common import (
+    UsageError,
+    check_difficulty,
+    check_out_dir,
+    check_out_file,
+    count,
     default_model_path,
     load_model,
+    non_negative,
     resolve_env,
+    seconds,
     short_name,
     write_json,
 )
+from elast_ompl.planner.cfg import TAU_E_CHOICES, TAU_T_CHOICES
 
 __all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
 
 log = logging.getLogger(__name__)
+
 
 #: CLI names -> elast_ompl planner names (OMPL planners) or baseline names (appendix C)
 PLANNER_ALIASES = {"elast": "elast", "rrt": "rrt", "est": "est", "kpiece": "kpiece1",
@@ -59,7 +69,7 @@ def ablation_overrides(name: str | None) -> dict:
     try:
         return ABLATIONS[name]
     except KeyError:
-        raise SystemExit(f"error: unknown ablation {name!r}; choose from {sorted(ABLATIONS)} "
+        raise UsageError(f"unknown ablation {name!r}; choose from {sorted(ABLATIONS)} "
                          "(the beta-VAE ablations are models: --model models/BlockS_vae)") from None
 
 
@@ -93,7 +103,7 @@ def make_controller(planner: str, model_path: Path | None, env_id: str, seed: in
             return CollocationController(CollocationCfg(n_replan=n_replan,
                                                         **(collocation or {})))
     except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise UsageError(str(e)) from None
     from training import BundleError, load_goal_policy
     path = Path(model_path) if model_path else default_model_path(env_id)
     try:
@@ -113,9 +123,9 @@ def single_thread() -> None:
 
 def _planner(name: str) -> str:
     try:
-        return PLANNER_ALIASES[name.lower()]
+        return PLANNER_ALIASES[name.strip().lower()]
     except KeyError:
-        raise SystemExit(f"error: unknown planner {name!r}; choose from "
+        raise UsageError(f"unknown planner {name!r}; choose from "
                          f"{sorted(set(PLANNER_ALIASES) - {'kpiece1'})}") from None
 
 
@@ -146,7 +156,7 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
     extra = {}
     if feedback is not None:
         if feedback not in ("on", "off"):
-            raise SystemExit(f"error: --feedback takes 'on' or 'off', not {feedback!r}")
+            raise UsageError(f"--feedback takes 'on' or 'off', not {feedback!r}")
         extra["feedback"] = FeedbackCfg() if feedback == "on" else None
     if shortcut is not None:  # the parser checks it (_positive_int), MPCCfg too
         extra["shortcut"] = int(shortcut)
@@ -189,17 +199,16 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
 # --- elast plan -------------------------------------------------------------------
 def cmd_plan(args) -> None:
     import envs
-    if args.case is not None and args.case < 0:
-        raise SystemExit(f"error: --case must be >= 0 (a test case index), got {args.case}")
     env_id = resolve_env(args.env)
-    model = load_model(env_id, args.model)
+    args.difficulty = check_difficulty(env_id, args.difficulty)
+    out = check_out_dir(args.out, "--out")
     planner = _planner(args.planner)
     _check_ablation(planner, args)
+    model = load_model(env_id, args.model)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     single_thread()
     env = envs.make(env_id)
@@ -234,17 +243,84 @@ def cmd_plan(args) -> None:
 
 
 # --- elast evaluate ---------------------------------------------------------------
+class CaseLog:
+    """The finished cases of one `elast evaluate --json OUT` run, kept in ``OUT.cases.jsonl``
+    beside OUT as they finish (a header line with the run's settings, then one JSON line a
+    case, flushed to disk), so that an interrupted run loses no finished case and the same
+    command resumes it. Removed once OUT is written."""
+
+    def __init__(self, json_path: str | Path, settings: dict):
+        self.path = Path(str(json_path) + ".cases.jsonl")
+        self.settings = json.loads(json.dumps(settings, default=float))
+
+    def load(self) -> dict[int, CaseResult]:
+        """The cases a previous run of the same settings finished ({} if none); a log of
+        other settings is a UsageError (the results would mix)."""
+        if not self.path.exists():
+            return {}
+        lines = self.path.read_text().splitlines()
+        try:
+            head = json.loads(lines[0]) if lines else None
+        except ValueError:
+            head = None
+        if head != {"settings": self.settings}:
+            raise UsageError(f"{self.path} holds the finished cases of an evaluation with other "
+                             "settings (model, planner, seed, budget or cases); rerun that "
+                             "command to resume it, or delete the file to start afresh")
+        done: dict[int, CaseResult] = {}
+        for ln in lines[1:]:
+            try:
+                row = CaseResult(**json.loads(ln))
+            except (ValueError, TypeError):
+                continue  # a line cut short by the interruption: that case runs again
+            done[row.case] = row
+        return done
+
+    def start(self) -> None:
+        if not self.path.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._append({"settings": self.settings})
+
+    def add(self, row: CaseResult) -> None:
+        self._append(dataclasses.asdict(row))
+
+    def _append(self, obj: dict) -> None:
+        with open(self.path, "a") as fh:
+            fh.write(json.dumps(obj, default=float) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during `elast evaluate`: ``done`` cases of ``total`` finished."""
+
+    def __init__(self, done: list[CaseResult], total: int, log: CaseLog | None):
+        super().__init__(f"{len(done)} of {total} cases finished")
+        self.done, self.total, self.log = done, total, log
+
+
 def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty: str | None,
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
              controller=None, first_case: int = 0, feedback: str | None = None,
-             shortcut: int | None = None, **planner_overrides) -> dict:
+             shortcut: int | None = None, case_log: CaseLog | None = None,
+             **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
-    i from ``first_case``); a baseline runs through its ``controller`` (make_controller)."""
+    i from ``first_case``); a baseline runs through its ``controller`` (make_controller).
+
+    With ``case_log`` every finished case is kept on disk at once and the cases a previous,
+    interrupted run of the same settings finished are taken from it, not run again; an
+    interruption raises EvaluationInterrupted with the finished cases."""
     from tqdm.auto import tqdm
 
     import envs
     cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, shortcut=shortcut,
                   **planner_overrides)
+    done = case_log.load() if case_log is not None else {}
+    if case_log is not None:
+        case_log.start()
     single_thread()
     env = envs.make(env_id)
     rows: list[CaseResult] = []
@@ -254,11 +330,18 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
                    disable=not progress)
         for i in bar:
             s = seed * 100_000 + i
+            if i in done:
+                rows.append(done[i])
+                continue
             _, ep, dist = run_case(env, model, planner, cfg, s, difficulty, controller)
             rows.append(CaseResult(i, s, bool(ep.success), int(ep.steps), ep.end_reason,
                                    [float(t) for t in ep.planning_times], int(ep.n_approximate),
                                    dist, int(ep.n_blocked)))
+            if case_log is not None:
+                case_log.add(rows[-1])
             bar.set_postfix(success=f"{np.mean([r.success for r in rows]):.2f}")
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(rows, cases, case_log) from None
     finally:
         env.close()
     times = np.array([t for r in rows for t in r.planning_times]) if rows else np.zeros(0)
@@ -276,6 +359,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "planning_time_p10_s": float(np.percentile(times, 10)) if len(times) else None,
         "planning_time_p90_s": float(np.percentile(times, 90)) if len(times) else None,
         "n_queries": int(len(times)), "wall_s": time.perf_counter() - t0,
+        "resumed_cases": len(done),
         "planner_cfg": recorded_cfg(controller, cfg),
         "cases": [r.__dict__ for r in rows],
     }
@@ -283,10 +367,10 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
 
 def _check_ablation(planner: str, args) -> None:
     if getattr(args, "ablation", None) and planner in BASELINES:
-        raise SystemExit(f"error: --ablation changes ELAST's planner; it does not apply to "
+        raise UsageError(f"--ablation changes ELAST's planner; it does not apply to "
                          f"the {planner} baseline")
     if getattr(args, "shortcut", None) is not None and planner in BASELINES:
-        raise SystemExit(f"error: --shortcut is the tree planners' executor (ELAST, rrt, est, "
+        raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
                          f"kpiece); the {planner} baseline executes its own actions")
 
 
@@ -304,19 +388,33 @@ def planner_cfg_from_args(args) -> dict:
     return json.loads(json.dumps(recorded_cfg(controller, cfg)))
 
 
-def evaluate_from_args(args) -> dict:
-    """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry)."""
+def evaluate_from_args(args, keep_cases: bool = False) -> dict:
+    """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry);
+    ``keep_cases`` keeps finished cases beside ``args.json`` (``CaseLog``) and resumes."""
     env_id = resolve_env(args.env)
-    model = load_model(env_id, args.model)
+    args.difficulty = check_difficulty(env_id, args.difficulty)
     planner = _planner(args.planner)
     _check_ablation(planner, args)
+    model = load_model(env_id, args.model)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
+    log_ = None
+    if keep_cases and args.json:
+        model_path = Path(args.model) if args.model else default_model_path(env_id)
+        settings = {"env_id": env_id, "planner": planner, "model": str(model_path),
+                    "model_sha256": _bundle_sha(model_path), "difficulty": args.difficulty,
+                    "seed": args.seed, "first_case": args.first_case, "cases": args.cases,
+                    "ablation": args.ablation, "n_iter": args.n_iter,
+                    "time_limit": args.time_limit, "feedback": args.feedback,
+                    "shortcut": getattr(args, "shortcut", None),
+                    "overrides": planner_overrides(args), "cem": cem_overrides(args)}
+        log_ = CaseLog(args.json, settings)
     res = evaluate(env_id, model, planner, args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
                    progress=not args.quiet, controller=controller,
                    first_case=args.first_case, feedback=args.feedback,
-                   shortcut=getattr(args, "shortcut", None), **planner_overrides(args))
+                   shortcut=getattr(args, "shortcut", None), case_log=log_,
+                   **planner_overrides(args))
     res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
     return res
@@ -347,11 +445,32 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
         env.close()
 
 
+def _bundle_sha(path: Path) -> str | None:
+    try:
+        return json.loads((Path(path) / "config.json").read_text())["weights_sha256"]
+    except (OSError, KeyError, ValueError):
+        return None
+
+
 def cmd_evaluate(args) -> None:
-    res = evaluate_from_args(args)
+    if args.json:
+        check_out_file(args.json, "--json")
+    try:
+        res = evaluate_from_args(args, keep_cases=True)
+    except EvaluationInterrupted as e:
+        ok = sum(r.success for r in e.done)
+        where = (f"kept in {e.log.path}; rerun the same command to resume" if e.log else
+                 "pass --json FILE to keep finished cases and resume; to go on without it, "
+                 f"rerun with --first-case {args.first_case + len(e.done)} --cases "
+                 f"{e.total - len(e.done)}")
+        cases = ", ".join(f"{r.case}:{'ok' if r.success else 'fail'}" for r in e.done)
+        print(f"interrupted: {len(e.done)} of {e.total} cases finished ({ok} successes)"
+              f"{': ' + cases if cases and not e.log else ''}; {where}", file=sys.stderr)
+        raise SystemExit(130) from None
     res["command"] = "elast " + " ".join(sys.argv[1:]) if sys.argv else ""
     if args.json:
         write_json(args.json, res)
+        Path(str(args.json) + ".cases.jsonl").unlink(missing_ok=True)
     print(f"{short_name(res['env_id'])} {args.difficulty or 'default'} {args.planner}: "
           f"success {res['success_rate']:.2f} over {res['n_cases']} cases; planning time "
           f"median {res['planning_time_median_s'] or 0:.3f} s")
@@ -363,12 +482,22 @@ def cmd_benchmark(args) -> None:
     from elast_cli.ompl_bench import run_benchmark
     for flag in ("feedback", "shortcut"):
         if getattr(args, flag, None) is not None:
-            raise SystemExit(f"error: --{flag} belongs to MPC episodes (elast plan, elast "
+            raise UsageError(f"--{flag} belongs to MPC episodes (elast plan, elast "
                              "evaluate); a benchmark plans single queries, with nothing "
                              "executed")
     env_id = resolve_env(args.env)
+    args.difficulty = check_difficulty(env_id, args.difficulty)
+    check_out_dir(args.out, "--out")
+    planners = [_planner(p) for p in args.planners.split(",") if p.strip()]
+    if not planners:
+        raise UsageError("--planners names no planner; e.g. --planners elast,rrt,est,kpiece")
+    not_ompl = [p for p in planners if p in BASELINES]
+    if not_ompl:
+        raise UsageError(f"--planners {','.join(not_ompl)}: elast benchmark runs the OMPL "
+                         "planners (elast, rrt, est, kpiece) through ompl.tools.Benchmark; "
+                         "the baselines are not OMPL planners: compare them with elast "
+                         "evaluate or elast report")
     model = load_model(env_id, args.model)
-    planners = [_planner(p) for p in args.planners.split(",") if p]
     env = envs.make(env_id)
     try:
         u = env.unwrapped
@@ -401,13 +530,16 @@ def add_parsers(sub) -> None:
         p.add_argument("env")
         p.add_argument("--model", default=None, help="bundle directory (default: shipped)")
         p.add_argument("--difficulty", default=None, help="easy|medium|hard (env default)")
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--n-iter", type=int, default=None,
+        p.add_argument("--seed", type=non_negative, default=0)
+        p.add_argument("--n-iter", type=count, default=None,
                        help="planner iterations (default: appendix Table 3)")
-        p.add_argument("--time-limit", type=float, default=None,
-                       help="seconds per planning query, the same for every planner")
-        p.add_argument("--tau-t", type=int, default=None, help="density percentile (1,2,3,5)")
-        p.add_argument("--tau-e", type=int, default=None, help="variance percentile (95,98,99)")
+        p.add_argument("--time-limit", type=seconds, default=None,
+                       help="seconds per planning query, the same for every planner "
+                            "(default: none; every planner stops at its iteration budget)")
+        p.add_argument("--tau-t", type=int, default=None, choices=TAU_T_CHOICES,
+                       help="density percentile")
+        p.add_argument("--tau-e", type=int, default=None, choices=TAU_E_CHOICES,
+                       help="variance percentile")
         p.add_argument("--edge-replay-tol", default=None,
                        help="executability tolerance of policy edges in d_avg, or 'none'")
         p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
@@ -423,7 +555,7 @@ def add_parsers(sub) -> None:
                             "in turn, as the paper's loop)")
         for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
                            ("elite", "elite size")):
-            p.add_argument(f"--cem-{name}", type=int, default=None,
+            p.add_argument(f"--cem-{name}", type=count, default=None,
                            help=f"CEM {what} (default: appendix Table 7)")
 
     names = sorted(set(PLANNER_ALIASES) - {"kpiece1"})
@@ -431,7 +563,7 @@ def add_parsers(sub) -> None:
     common(p)
     p.add_argument("--planner", default="elast", help=f"one of {names}")
     p.add_argument("--out", required=True)
-    p.add_argument("--case", type=int, default=None,
+    p.add_argument("--case", type=non_negative, default=None,
                    help="rerun test case N of `elast evaluate --seed S` (its task and planner "
                         "seeds; the same episode given the same --model, --difficulty, "
                         "--n-iter, --ablation, --feedback and --shortcut, and an iteration "
@@ -442,17 +574,20 @@ def add_parsers(sub) -> None:
     e = sub.add_parser("evaluate", help="success rate over many test cases")
     common(e)
     e.add_argument("--planner", default="elast", help=f"one of {names}")
-    e.add_argument("--cases", type=int, default=100)
-    e.add_argument("--first-case", type=int, default=0,
+    e.add_argument("--cases", type=count, default=100)
+    e.add_argument("--first-case", type=non_negative, default=0,
                    help="index of the first test case (case i has seed seed * 100000 + i)")
-    e.add_argument("--json", default=None)
+    e.add_argument("--json", default=None,
+                   help="write the results here; finished cases are kept beside it as they "
+                        "finish (FILE.cases.jsonl), so an interrupted run resumes when the "
+                        "same command is run again")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_evaluate)
 
     b = sub.add_parser("benchmark", help="one query through ompl.tools.Benchmark")
     common(b)
     b.add_argument("--planners", default="elast,rrt,est,kpiece")
-    b.add_argument("--runs", type=int, default=10)
+    b.add_argument("--runs", type=count, default=10)
     b.add_argument("--out", required=True)
     b.set_defaults(func=cmd_benchmark)
 

@@ -10,6 +10,8 @@ PNG and returns its Path:
 ``paths_figure``               D.9    executed trajectories on the workspace, with where the
                                       first plan meant to go
 ``success_vs_time_figure``     D.6    success rate against planning time, one line per method
+``episodes_figure``            D.9    any task: frames of a successful and a failed episode,
+                                      each beside its first plan's tree in Isomap
 =============================  =====  ========================================================
 
 Quick start (the shipped BlockS model and dataset)::
@@ -40,8 +42,8 @@ import numpy as np
 
 from elast_cli.figures import draw_tree, draw_workspace, isomap_2d, pyplot, save_figure
 
-__all__ = ["corridor_end", "corridor_progress", "encode_reference", "latent_spaces_figure",
-           "paths_figure", "success_vs_time_figure", "tree_figure"]
+__all__ = ["corridor_end", "corridor_progress", "encode_reference", "episodes_figure",
+           "latent_spaces_figure", "paths_figure", "success_vs_time_figure", "tree_figure"]
 
 PROGRESS_CMAP = "viridis"
 PATH_COLOUR = "tab:orange"
@@ -343,6 +345,61 @@ def paths_figure(path: str | Path, env, model, cases: Sequence[tuple[object, obj
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.97 if title else 1))
     return save_figure(fig, path, dpi=110)
+
+
+def episodes_figure(path: str | Path, cases: Sequence[tuple[str, object, object]],
+                    title: str = "", n_frames: int = 6) -> Path:
+    """Any task, images only: one row per episode, ``n_frames`` observations evenly spaced
+    from the start to the last step, the goal image, then the first plan's tree and path
+    and the executed latents in a 2-D Isomap of the tree (stock planners: of the path).
+
+    Args:
+        cases: (label, envs.Task, EpisodeResult) triples; the episodes must have been run
+            with ``keep_observations`` (``replay_cases(..., keep_observations=True)``).
+    """
+    plt = pyplot()
+    n = max(len(cases), 1)
+    fig, axes = plt.subplots(n, n_frames + 2, figsize=(1.45 * (n_frames + 1) + 3.0,
+                                                       1.9 * n + 0.5), squeeze=False,
+                             gridspec_kw={"width_ratios": [1] * (n_frames + 1) + [1.9]})
+    for row, (label, task, ep) in zip(axes, cases):
+        obs = ep.observations or [task.goal_image]
+        idx = np.unique(np.linspace(0, len(obs) - 1, n_frames).round().astype(int))
+        for ax in row[:n_frames + 1]:
+            _no_ticks(ax)
+            ax.axis("off")
+        for ax, i in zip(row, idx):
+            ax.imshow(obs[i], interpolation="nearest")
+            ax.set_title(f"t={i}", fontsize=7)
+        row[n_frames].imshow(task.goal_image, interpolation="nearest")
+        row[n_frames].set_title("goal", fontsize=7)
+        verdict = "success" if ep.success else f"failure ({ep.end_reason})"
+        row[0].text(-0.12, 0.5, f"{label}\n{verdict}\n{ep.steps} steps, {len(ep.plans)} plans",
+                    transform=row[0].transAxes, ha="right", va="center", fontsize=7)
+        ax = row[-1]
+        _no_ticks(ax)
+        plan = ep.plans[0] if ep.plans else None
+        executed = np.asarray(ep.latents)
+        if plan is None or len(plan.latents) + len(executed) < 6:
+            ax.text(0.5, 0.5, "no plan to show", ha="center", va="center", fontsize=7)
+            continue
+        tree = plan.tree if plan.tree is not None and plan.tree.n_nodes > 3 else None
+        fit = tree.states if tree is not None else np.concatenate([plan.latents, executed])
+        pts, path_xy, exec_xy = isomap_2d(fit, plan.latents, executed)
+        if tree is not None:
+            draw_tree(ax, pts, tree.parent, lw=0.3)
+        ax.plot(path_xy[:, 0], path_xy[:, 1], color=PATH_COLOUR, lw=1.6, label="first plan")
+        ax.plot(exec_xy[:, 0], exec_xy[:, 1], color=EXEC_COLOUR, lw=1.0, ls="--",
+                label="executed")
+        ax.scatter(*path_xy[0], **{**START_STYLE, "s": 25})
+        ax.scatter(*path_xy[-1], **{**END_STYLE, "s": 60})
+        what = f"tree of {tree.n_nodes} nodes" if tree is not None else "path"
+        ax.set_title(f"first plan ({plan.status.value}), {what}, Isomap", fontsize=7)
+        ax.legend(fontsize=5.5, loc="best", frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0.06, 0, 1, 0.95 if title else 1))
+    return save_figure(fig, path, dpi=100)
 
 
 # --- D.6: success against planning time -----------------------------------------------

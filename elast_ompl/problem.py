@@ -88,8 +88,9 @@ def seed_ompl(seed: int) -> None:
 
 
 def make_planner(name: str, si: oc.SpaceInformation, model: LatentModel | None = None,
-                 cfg: ElastCfg | None = None) -> ob.Planner:
+                 cfg: ElastCfg | None = None, builtin_checker=None) -> ob.Planner:
     """A planner for the latent problem: "elast" (needs ``model``), "rrt", "est", "kpiece1".
+    ``builtin_checker``: ELAST's (see ``ELAST``): the problem's own validity checker.
 
     The stock planners run with OMPL's defaults (RRT goal bias 0.05; KPIECE1 on the state
     space's default projection). ``oc.SST`` and ``oc.PDST`` have no Python constructor in
@@ -99,7 +100,7 @@ def make_planner(name: str, si: oc.SpaceInformation, model: LatentModel | None =
     if key == "elast":
         if model is None:
             raise ValueError("make_planner('elast', ...) needs the model")
-        return ELAST(si, model, cfg)
+        return ELAST(si, model, cfg, builtin_checker=builtin_checker)
     if key in _STOCK:
         return _STOCK[key](si)
     raise ValueError(f"unknown planner {name!r}; choose one of {PLANNER_NAMES}")
@@ -141,6 +142,9 @@ class LatentProblem:
         self.propagator = LatentPropagator(model, cfg)
         self.ss.setStatePropagator(self.propagator)
         self.ss.setStateValidityChecker(bounds_checker(self.space))
+        # ELAST honours a checker the user sets later, not this one (the learned model
+        # keeps the latents in bounds already)
+        self.builtin_checker = self.si.getStateValidityChecker()
         self.ss.setStartState(new_state(self.si, self.z_start))
         self.goal = make_goal(self.si, self.z_goal, self.goal_radius)
         self.ss.setGoal(self.goal)
@@ -164,6 +168,7 @@ class LatentProblem:
         if self.ss is not None:
             self.ss.clear()
         self.planner = self.goal = self.ss = self.si = self.cspace = self.space = None
+        self.builtin_checker = None
         _open_problems.discard(self)
 
     # --- planning -----------------------------------------------------------------------
@@ -177,7 +182,8 @@ class LatentProblem:
                 # from OMPL's global seed: the same cfg.seed gives the same plan under an
                 # iteration budget
                 seed_ompl(self.cfg.seed)
-            planner = make_planner(planner, self.si, self.model, self.cfg)
+            planner = make_planner(planner, self.si, self.model, self.cfg,
+                                   builtin_checker=self.builtin_checker)
         else:
             self.planner_name = planner.getName().lower()
         self.planner = planner

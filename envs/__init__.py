@@ -141,6 +141,14 @@ def short_name(name: str) -> str:
     return next(s for s, i in _all_ids().items() if i == env_id)
 
 
+def difficulties(name: str) -> tuple[str, ...]:
+    """The test-case difficulties of an environment (``sample_task``'s), without making it
+    (Metaworld and cable classes are imported, their simulators are not started)."""
+    import importlib
+    module, cls = gym.registry[resolve_env_id(name)].entry_point.split(":")
+    return tuple(getattr(importlib.import_module(module), cls).difficulties)
+
+
 def make(name: str, **kwargs: Any) -> gym.Env:
     """``gymnasium.make`` on the resolved id. Keyword arguments go to the environment
     (``render_mode``, ``cfg``, or any ``BlockCfg`` field such as ``max_steps``)."""
@@ -182,6 +190,7 @@ __all__ = [
     "ReachEnv",
     "Task",
     "collect",
+    "difficulties",
     "coverage",
     "load_dataset",
     "make",

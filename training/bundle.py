@@ -40,9 +40,14 @@ from training.models import (
 from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
 
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
-           "runtime_from_modules"]
+           "runtime_from_modules", "read_json_object", "seal_config", "check_sealed"]
 
 BUNDLE_FORMAT = "elast-bundle/1"
+#: the files whose checksums config.json carries
+BUNDLE_FILES = ("weights.pt", "calibration.json", "fingerprint.json")
+#: the keys load_bundle reads from config.json
+CONFIG_KEYS = ("format", "env_id", "train_cfg", "action_low", "action_high", "latent_dim",
+               "has_context", "weights_sha256")
 
 
 class BundleError(RuntimeError):
@@ -113,6 +118,64 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def read_json_object(path: Path, what: str, keys: tuple[str, ...] = ()) -> dict:
+    """``path`` as a JSON object holding ``keys``; a BundleError naming the file otherwise
+    (missing, not JSON, not an object, a key missing)."""
+    path = Path(path)
+    if not path.exists():
+        raise BundleError(f"{path} is missing: the {what} is incomplete; retrain it or copy "
+                          "the whole directory again")
+    try:
+        obj = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise BundleError(f"{path} is not valid JSON ({e}); the {what} is damaged: retrain "
+                          "it or restore the file") from None
+    if not isinstance(obj, dict):
+        raise BundleError(f"{path} holds a JSON {type(obj).__name__}, not an object; the "
+                          f"{what} is damaged: retrain it or restore the file")
+    missing = [k for k in keys if k not in obj]
+    if missing:
+        raise BundleError(f"{path} lacks {', '.join(map(repr, missing))}; the {what} is "
+                          "damaged or was written by another version: retrain it")
+    return obj
+
+
+def _canonical_sha(obj: dict) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+def seal_config(directory: Path, conf: dict, files: tuple[str, ...]) -> dict:
+    """``conf`` with the sha256 of each of ``files`` (in ``directory``) in ``files_sha256``
+    and of its own content in ``config_sha256``, so that an edited or swapped file, the
+    config itself included, is refused on loading."""
+    conf = {k: v for k, v in conf.items() if k != "config_sha256"}
+    conf["files_sha256"] = {f: _sha256(Path(directory) / f) for f in files}
+    conf["config_sha256"] = _canonical_sha(conf)
+    return conf
+
+
+def check_sealed(directory: Path, conf: dict, what: str) -> None:
+    """Refuse a config (and the files it lists) that changed since ``seal_config``. Configs
+    written before sealing existed carry no ``config_sha256``: only their weights'
+    checksum is checked (by the caller)."""
+    directory = Path(directory)
+    if "config_sha256" not in conf:
+        return
+    body = {k: v for k, v in conf.items() if k != "config_sha256"}
+    if _canonical_sha(body) != conf["config_sha256"]:
+        raise BundleError(f"{directory}/config.json was edited after training (its checksum "
+                          f"no longer matches); the {what} cannot be trusted: restore the "
+                          "file or retrain")
+    for name, sha in conf.get("files_sha256", {}).items():
+        f = directory / name
+        if not f.exists():
+            raise BundleError(f"{f} is missing: the {what} is incomplete; retrain it or copy "
+                              "the whole directory again")
+        if _sha256(f) != sha:
+            raise BundleError(f"{f} does not match config.json (checksum): it was edited or "
+                              f"comes from another run; restore it or retrain the {what}")
+
+
 def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, env_id: str,
                  action_low, action_high, fingerprint: dict | None,
                  stage_seconds: dict | None = None, final_metrics: dict | None = None,
@@ -129,7 +192,7 @@ def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, 
     atomic_torch_save({k: v.state_dict() for k, v in m.items()}, weights)
     _write_json(out / "calibration.json", calib.to_dict())
     _write_json(out / "fingerprint.json", fingerprint or {})
-    _write_json(cfg_path, {
+    _write_json(cfg_path, seal_config(out, {
         "format": BUNDLE_FORMAT, "env_id": env_id, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "train_cfg": cfg.to_dict(), "action_low": np.asarray(action_low).tolist(),
         "action_high": np.asarray(action_high).tolist(),
@@ -138,7 +201,7 @@ def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, 
         "weights_sha256": _sha256(weights),
         "stage_seconds": stage_seconds or {}, "final_metrics": final_metrics or {},
         "same_representation_as": list(same_representation_as or []),
-    })
+    }, BUNDLE_FILES))
 
 
 def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentModel:
@@ -152,7 +215,7 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
         hint = " (training was interrupted: rerun the same `elast train` to resume)" \
             if (path / ".work").exists() else ""
         raise BundleError(f"{path} is not a complete model bundle: config.json is missing{hint}")
-    conf = json.loads(cfg_path.read_text())
+    conf = read_json_object(cfg_path, "model bundle", CONFIG_KEYS)
     if conf.get("format") != BUNDLE_FORMAT:
         raise BundleError(f"{path}: bundle format {conf.get('format')!r}, this version reads "
                           f"{BUNDLE_FORMAT!r}; retrain the model")
@@ -163,8 +226,23 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
     if not weights.exists() or _sha256(weights) != conf["weights_sha256"]:
         raise BundleError(f"{path}/weights.pt is missing or does not match config.json "
                           "(checksum); the bundle is corrupt or was assembled from two runs")
-    cfg = TrainCfg.from_dict(conf["train_cfg"])
-    calib = ModelCalibration.from_dict(json.loads((path / "calibration.json").read_text()))
+    check_sealed(path, conf, "model bundle")
+    try:
+        cfg = TrainCfg.from_dict(conf["train_cfg"])
+    except (TypeError, ValueError, AttributeError) as e:
+        raise BundleError(f"{cfg_path}: its train_cfg does not match this version's TrainCfg "
+                          f"({e}); retrain the model") from None
+    cal_path = path / "calibration.json"
+    cal = read_json_object(cal_path, "model bundle", (
+        "d_avg", "z_low", "z_high", "log_density_thresholds", "variance_thresholds"))
+    try:
+        calib = ModelCalibration.from_dict(cal)
+    except (TypeError, ValueError, AttributeError) as e:
+        raise BundleError(f"{cal_path}: not a calibration ({e}); retrain the model or "
+                          "restore the file") from None
+    if calib.z_low.shape != (conf["latent_dim"],) or calib.z_high.shape != calib.z_low.shape:
+        raise BundleError(f"{cal_path}: latent bounds of shape {calib.z_low.shape}, the model "
+                          f"has {conf['latent_dim']} latent dimensions; restore the file")
     state = torch.load(weights, weights_only=True)
     d = conf["latent_dim"]
     img_shape = tuple(state["normaliser"]["mean"].shape)

@@ -26,8 +26,11 @@ class FitResult:
     stage: str
     iterations: int
     resumed_from: int
+    #: training seconds of this stage over every run, interrupted ones included
     seconds: float
     final_metrics: dict
+    #: of ``seconds``, those spent by earlier, interrupted runs
+    earlier_seconds: float = 0.0
 
 
 def atomic_torch_save(obj, path: Path) -> None:
@@ -91,9 +94,10 @@ def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], itera
     work_dir.mkdir(parents=True, exist_ok=True)
     ckpt, csv_path = work_dir / f"{stage}.ckpt", work_dir / f"{stage}.csv"
     opt = torch.optim.Adam(module.parameters(), lr=lr)
-    start = 0
+    start, earlier = 0, 0.0
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
+        earlier = float(state.get("seconds", 0.0))
         module.load_state_dict(state["module"])
         opt.load_state_dict(state["opt"])
         torch.set_rng_state(state["torch_rng"])
@@ -104,7 +108,8 @@ def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], itera
 
     def save(it: int) -> None:
         atomic_torch_save({"module": module.state_dict(), "opt": opt.state_dict(),
-                           "torch_rng": torch.get_rng_state(), "it": it}, ckpt)
+                           "torch_rng": torch.get_rng_state(), "it": it,
+                           "seconds": earlier + time.perf_counter() - t0}, ckpt)
 
     t0, metrics = time.perf_counter(), {}
     module.train()
@@ -138,4 +143,5 @@ def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], itera
     finally:
         fh.close()
     module.eval()
-    return FitResult(stage, iterations, start, time.perf_counter() - t0, metrics)
+    return FitResult(stage, iterations, start, earlier + time.perf_counter() - t0, metrics,
+                     earlier)

@@ -34,7 +34,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.bundle import BundleError, _same_env, _sha256, _short_env, _write_json, load_bundle
+from training.bundle import (
+    BundleError,
+    _same_env,
+    _sha256,
+    _short_env,
+    _write_json,
+    check_sealed,
+    load_bundle,
+    read_json_object,
+    seal_config,
+)
 from training.config import BASELINE_KINDS, GCBCCfg, VisualGCBCCfg
 from training.data import TrainingData
 from training.fit import FitResult, atomic_torch_save, fit, prepare_work_dir
@@ -276,8 +286,8 @@ def _finish(out: Path, work: Path, net: torch.nn.Module, cfg, seed: int,
     (out / "metrics").mkdir(exist_ok=True)
     for f in work.glob("*.csv"):
         shutil.copy(f, out / "metrics" / f.name)
-    seconds = time.perf_counter() - t0
-    _write_json(out / "config.json", {
+    seconds = time.perf_counter() - t0 + r.earlier_seconds  # interrupted runs count too
+    _write_json(out / "config.json", seal_config(out, {
         "format": BASELINE_FORMAT, "kind": kind, "env_id": model.env_id,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "cfg": dataclasses.asdict(cfg),
         "seed": seed, "weights_sha256": _sha256(weights),
@@ -285,7 +295,7 @@ def _finish(out: Path, work: Path, net: torch.nn.Module, cfg, seed: int,
         "action_high": model.action_high.tolist(), "action_dim": data.action_dim,
         "has_context": data.has_context, **shapes, "fingerprint": data.fingerprint or {},
         "seconds": seconds, "resumed_from": r.resumed_from, "final_metrics": r.final_metrics,
-    })
+    }, ("weights.pt",)))
     shutil.rmtree(work)
     log.info("%s baseline written to %s (%.0f s)", kind, out, seconds)
     return BaselineResult(kind, out, seconds, r.iterations, r.resumed_from, r.final_metrics)
@@ -302,7 +312,7 @@ def load_goal_policy(bundle_dir: str | Path, kind: str,
     if not parent_path.exists():
         raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
                           "a baseline is loaded from beside its bundle")
-    parent = json.loads(parent_path.read_text())
+    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
     short = _short_env(parent.get("env_id", "ENV"))
     command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
                f"--kind {kind}")
@@ -311,7 +321,10 @@ def load_goal_policy(bundle_dir: str | Path, kind: str,
         why = ("its training was interrupted: rerun the same command to resume it"
                if (out / ".work").exists() else "none was trained")
         raise BundleError(f"no {kind} baseline in {out} ({why}); train it with `{command}`")
-    conf = json.loads(conf_path.read_text())
+    conf = read_json_object(conf_path, f"{kind} baseline", (
+        "format", "kind", "env_id", "weights_sha256", "parent_weights_sha256", "action_low",
+        "action_high"))
+    check_sealed(out, conf, f"{kind} baseline")
     if conf.get("format") != BASELINE_FORMAT or conf.get("kind") != kind:
         raise BundleError(f"{conf_path}: {conf.get('format')!r} {conf.get('kind')!r}, this "
                           f"version reads {BASELINE_FORMAT!r} {kind!r}; retrain it with "

@@ -152,9 +152,12 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if reused is not None:
         _seed_reused_stages(reused, m, cfg, work)
 
+    earlier = [0.0]  # seconds of interrupted runs, so the recorded total counts them
+
     def run(stage, module, step, iters, lr):
         r = fit(stage, module, step, iters, lr, work, progress=progress)
         times[stage], finals[stage] = r.seconds, r.final_metrics
+        earlier[0] += r.earlier_seconds
         return r
 
     # --- context autoencoder -------------------------------------------------------
@@ -272,7 +275,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     else:
         calib = calibrate(model, z.numpy(), a.numpy(), zn.numpy(), cfg, z_all.reshape(-1, d))
     model.calibration = calib
-    times["total"] = time.perf_counter() - t_start
+    times["total"] = time.perf_counter() - t_start + earlier[0]
     write_bundle(out, m, cfg, calib, env_id=data.env_id, action_low=action_low,
                  action_high=action_high, fingerprint=data.fingerprint,
                  stage_seconds=times, final_metrics=finals,

@@ -8,6 +8,7 @@ per-environment numbers live; ``ElastCfg.for_env`` and ``MPCCfg.for_env`` read i
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 __all__ = ["PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
@@ -129,14 +130,15 @@ class ElastCfg:
             problems.append(f"tau_t must be one of {TAU_T_CHOICES}, got {self.tau_t!r}")
         if self.tau_e not in TAU_E_CHOICES:
             problems.append(f"tau_e must be one of {TAU_E_CHOICES}, got {self.tau_e!r}")
-        if self.goal_radius is not None and not self.goal_radius > 0:
-            problems.append(f"goal_radius must be positive or None, got {self.goal_radius!r}")
+        if self.goal_radius is not None and not 0 < self.goal_radius < math.inf:
+            problems.append(f"goal_radius must be positive and finite, or None (r_neigh), "
+                            f"got {self.goal_radius!r}")
         if not self.r_neigh_scale > 0 or not self.r_discard_scale > 0:
             problems.append("r_neigh_scale and r_discard_scale must be positive")
         if self.r_discard_scale >= self.r_neigh_scale:
             problems.append("r_discard_scale must be smaller than r_neigh_scale")
-        if self.edge_replay_tol is not None and not self.edge_replay_tol > 0:
-            problems.append(f"edge_replay_tol must be positive or None, got "
+        if self.edge_replay_tol is not None and not 0 < self.edge_replay_tol < math.inf:
+            problems.append(f"edge_replay_tol must be positive and finite, or None, got "
                             f"{self.edge_replay_tol!r}")
         if int(self.batch_size) != self.batch_size or self.batch_size < 1:
             problems.append(f"batch_size must be a positive integer, got {self.batch_size!r}")
@@ -152,7 +154,7 @@ class ElastCfg:
     @classmethod
     def for_env(cls, env: str, **overrides) -> ElastCfg:
         """Table 3's n_iter for ``env`` (a short name such as "BlockS"), plus overrides."""
-        return cls(n_iter=env_defaults(env).n_iter, **overrides)
+        return cls(**{"n_iter": env_defaults(env).n_iter, **overrides})
 
 
 @dataclass(frozen=True)

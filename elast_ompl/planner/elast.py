@@ -37,6 +37,7 @@ from elast_ompl.planner.search import ElastSearch
 from elast_ompl.planner.tree import TreeSnapshot
 from elast_ompl.protocols import LatentModel
 from elast_ompl.spaces import arrays_to_path, read_state
+from elast_ompl.validity import OmplValidity
 
 __all__ = ["ELAST"]
 
@@ -64,14 +65,21 @@ class ELAST(ob.Planner):
             ``cfg.seed + k``, so repeated runs (``ompl.tools.Benchmark``) are independent
             samples while a fresh instance reproduces its first plan exactly. False: every
             solve uses ``cfg.seed``.
+        builtin_checker: the state validity checker the problem itself installed
+            (``LatentProblem``: the latent bounds, which the learned model enforces
+            already). Whenever the SpaceInformation holds another checker (the user set
+            one, ``ss.setStateValidityChecker``), every tree edge must also pass
+            ``si.checkMotion`` (that checker and the motion validator), as OMPL's planners
+            honour them; the learned rejection stays on top. None: always check.
     """
 
     def __init__(self, si, model: LatentModel, cfg: ElastCfg | None = None, name: str = "ELAST",
-                 vary_seed: bool = True):
+                 vary_seed: bool = True, builtin_checker=None):
         super().__init__(si, name)
         self.model = model
         self.cfg = cfg if cfg is not None else ElastCfg()
         self.vary_seed = bool(vary_seed)
+        self._builtin_checker = builtin_checker
         self.n_solves = 0
         self._dim = int(model.latent_dim)
         self._search: ElastSearch | None = None
@@ -88,8 +96,16 @@ class ELAST(ob.Planner):
             return ob.PlannerStatus(status)
         cfg = self.cfg.replace(seed=self.cfg.seed + self.n_solves) if self.vary_seed else self.cfg
         self.n_solves += 1
-        self._search = ElastSearch(self.model, z_start, z_goal, cfg, goal_radius=radius)
-        result = self._search.run(ptc)
+        validity = self._user_validity()  # (OMPL's nextStart refused an invalid start)
+        try:
+            self._search = ElastSearch(self.model, z_start, z_goal, cfg, goal_radius=radius,
+                                       validity=validity)
+            result = self._search.run(ptc)
+        finally:
+            if validity is not None:
+                validity.close()
+            if self._search is not None:
+                self._search.checker.validity = None
         self._result = result
         if result.status is not PlanStatus.TIMEOUT:
             self._add_solution(result)
@@ -112,6 +128,16 @@ class ELAST(ob.Planner):
         return None if self._result is None else self._result.tree
 
     # --- helpers ----------------------------------------------------------------------
+    def _user_validity(self) -> OmplValidity | None:
+        """The user's checks when the SpaceInformation holds a checker the problem did not
+        install itself, else None (the learned rejection covers the built-in bounds)."""
+        si = self.getSpaceInformation()
+        checker = si.getStateValidityChecker()
+        if checker is None or (self._builtin_checker is not None
+                               and checker is self._builtin_checker):
+            return None
+        return OmplValidity(si)
+
     def _read_query(self):
         """(z_start, z_goal, radius, None) or (None, None, None, failure status)."""
         pis = self.getPlannerInputStates()

@@ -37,7 +37,8 @@ class PlanResult:
         goal_distance: latent distance from the last path state to z_goal (0 when exact).
         n_nodes: tree size (for stock planners: OMPL's PlannerData vertex count).
         n_iter_done: candidate expansions made (stock planners: propagator calls).
-        n_rejected_density, n_rejected_variance, n_rejected_bounds: rejected expansions.
+        n_rejected_density, n_rejected_variance, n_rejected_bounds: rejected expansions;
+            n_rejected_invalid: those the user's OMPL validity checks refused.
         n_discarded: valid expansions discarded within r_discard of a node.
         n_rewired: re-parentings by rewiring (choose-parent choices are counted in the
             REWIRED edge kinds of the tree, not here).
@@ -62,6 +63,7 @@ class PlanResult:
     n_rejected_density: int = 0
     n_rejected_variance: int = 0
     n_rejected_bounds: int = 0
+    n_rejected_invalid: int = 0
     n_discarded: int = 0
     n_rewired: int = 0
     n_edge_checks: int = 0

@@ -45,7 +45,9 @@ from elast_ompl.planner.selection import NodeSelector
 from elast_ompl.planner.transitions import (
     REJECT_BOUNDS,
     REJECT_DENSITY,
+    REJECT_INVALID,
     REJECT_VARIANCE,
+    StateValidity,
     TransitionChecker,
 )
 from elast_ompl.planner.tree import EdgeKind, Tree
@@ -108,12 +110,15 @@ class ElastSearch:
         cfg: ElastCfg (None: the defaults).
         goal_radius: overrides ``cfg.goal_radius`` (the OMPL adapter passes the goal's
             threshold); None falls back to cfg, then to r_neigh.
+        validity: the user's state and motion checks on top of the learned ones
+            (``TransitionChecker``); None: the learned ones only.
     """
 
     def __init__(self, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-                 cfg: ElastCfg | None = None, goal_radius: float | None = None):
+                 cfg: ElastCfg | None = None, goal_radius: float | None = None,
+                 validity: StateValidity | None = None):
         self.cfg = cfg = cfg if cfg is not None else ElastCfg()
-        self.checker = TransitionChecker(model, cfg)
+        self.checker = TransitionChecker(model, cfg, validity)
         ck = self.checker
         self.dim, self.action_dim = ck.dim, ck.action_dim
         self.z_start = _as_latent("z_start", z_start, self.dim)
@@ -137,7 +142,8 @@ class ElastSearch:
         self.index = RadiusIndex(cell=self.r_neigh, proj_dims=cfg.index_dims, seed=cfg.seed)
         self._strict_lower = np.tri(cfg.batch_size, k=-1, dtype=bool)
         self.n_iter_done = 0
-        self.n_rejected = {REJECT_BOUNDS: 0, REJECT_DENSITY: 0, REJECT_VARIANCE: 0}
+        self.n_rejected = {REJECT_BOUNDS: 0, REJECT_DENSITY: 0, REJECT_VARIANCE: 0,
+                           REJECT_INVALID: 0}
         self.n_discarded = 0
         self.n_rewired = 0
         self.n_edge_checks = 0
@@ -196,9 +202,10 @@ class ElastSearch:
         exp = self.checker.propagate(self.tree.states.take(parents, 0), actions)
         ok = exp.valid
         if np.count_nonzero(ok) < ok.size:
-            counts = np.bincount(exp.reason, minlength=4).tolist()
+            counts = np.bincount(exp.reason, minlength=5).tolist()
             self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
             self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
+            self.n_rejected[REJECT_INVALID] += counts[REJECT_INVALID]
         return exp.z_next, ok
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
@@ -421,6 +428,7 @@ class ElastSearch:
             "n_rejected_density": self.n_rejected[REJECT_DENSITY],
             "n_rejected_variance": self.n_rejected[REJECT_VARIANCE],
             "n_rejected_bounds": self.n_rejected[REJECT_BOUNDS],
+            "n_rejected_invalid": self.n_rejected[REJECT_INVALID],
             "n_discarded": self.n_discarded, "n_rewired": self.n_rewired,
             "n_edge_checks": self.n_edge_checks, "time_s": self.time_s, "planner": "elast",
             "tree": tree.snapshot(self.selector.count)}

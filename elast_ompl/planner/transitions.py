@@ -12,23 +12,34 @@ expansions and edges and for the stock planners' one-state propagator alike:
   within edge_replay_tol * d_avg of z_j: the edge is executable by the policy.
 
 The variance of a transition is the variance across ensemble members, averaged over the
-latent dimensions.
+latent dimensions. With a ``StateValidity`` (the user's OMPL state validity checker and
+motion validator, ``elast_ompl.validity.OmplValidity``), an expansion or edge must also
+pass it: the learned rejection stays, the user's checks come on top.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["Expansion", "ModelOutputError", "TransitionChecker"]
+__all__ = ["Expansion", "ModelOutputError", "StateValidity", "TransitionChecker"]
 
 # Reasons a candidate expansion is rejected, as stored in Expansion.reason. The tests run in
-# the order bounds, variance (both free with the prediction), density (a model call).
-OK, REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE = 0, 1, 2, 3
+# the order bounds, variance (both free with the prediction), the user's validity checks,
+# density (a model call).
+OK, REJECT_BOUNDS, REJECT_DENSITY, REJECT_VARIANCE, REJECT_INVALID = 0, 1, 2, 3, 4
+
+
+class StateValidity(Protocol):
+    """Validity checks a user adds to the learned ones (``elast_ompl.validity``)."""
+
+    def motions_ok(self, z_from: np.ndarray, z_to: np.ndarray) -> np.ndarray:
+        """(K, D), (K, D) -> (K,) bool: the end state and the motion to it are valid."""
 
 
 class ModelOutputError(FloatingPointError):
@@ -74,10 +85,13 @@ class TransitionChecker:
     Args:
         model: any LatentModel (bound to its context already).
         cfg: supplies tau_t, tau_e, use_rejection and single_model.
+        validity: the user's checks on states and motions (None: the learned ones only);
+            they apply with and without the learned rejection.
     """
 
-    def __init__(self, model: LatentModel, cfg: ElastCfg):
+    def __init__(self, model: LatentModel, cfg: ElastCfg, validity: StateValidity | None = None):
         self.model = model
+        self.validity = validity
         self.cal = Calibration.from_any(model.calibration)
         self.dim = int(model.latent_dim)
         self.action_dim = int(model.action_dim)
@@ -128,6 +142,11 @@ class TransitionChecker:
         reason = np.where(ok, OK, REJECT_BOUNDS).astype(np.int8)
         if self.use_variance:
             reason[ok & (var > self.variance_thr)] = REJECT_VARIANCE
+        if self.validity is not None:
+            live = np.flatnonzero(reason == OK)
+            if live.size:
+                bad = ~np.asarray(self.validity.motions_ok(z[live], z_next[live]), bool)
+                reason[live[bad]] = REJECT_INVALID
         return Expansion(z_next=z_next, reason=reason)
 
     def density_ok(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
@@ -158,7 +177,10 @@ class TransitionChecker:
             return np.zeros(0, bool), np.zeros((0, self.action_dim), np.float32)
         actions = self.propose_action(z_from, z_to)
         if not self.use_rejection:
-            return np.ones(k, bool), actions
+            valid = np.ones(k, bool)
+            if self.validity is not None:
+                valid &= np.asarray(self.validity.motions_ok(z_from, z_to), bool)
+            return valid, actions
         valid = self.log_density(z_from, z_to) >= self.density_thr
         replay_tol = self.replay_tol
         if replay is not None and not np.any(replay):
@@ -173,4 +195,7 @@ class TransitionChecker:
                 far = np.linalg.norm(mean - z_to[live], axis=1) > replay_tol
                 bad |= far if replay is None else far & np.asarray(replay, bool)[live]
             valid[live[bad]] = False
+        if self.validity is not None and valid.any():
+            live = np.flatnonzero(valid)
+            valid[live] = np.asarray(self.validity.motions_ok(z_from[live], z_to[live]), bool)
         return valid, actions

@@ -43,7 +43,7 @@ def test_report_runs_resumes_and_writes_results(tmp_path):
     md = (tmp_path / "RESULTS.md").read_text()
     assert "| ELAST |" in md and "(1/3 seeds: s0)" in md
     rows = {ln.split("|")[1].strip(): ln.split("|")[2].strip()
-            for ln in md.split("## Success rate (%)")[1].split("##")[0].splitlines()
+            for ln in md.split("## Success rate (%), block tasks")[1].split("##")[0].splitlines()
             if ln.startswith("| ") and not ln.startswith("| method")}
     # the whole grid is written; the two methods run have their BlockS-medium cell filled
     assert "1/3 seeds: s0" in rows["ELAST"] and "1/3 seeds: s0" in rows["CPC-CEM"], rows

@@ -48,7 +48,7 @@ def main() -> int:
     with build_problem(model, z_start, z_goal, cfg) as prob:
         for r in range(args.rounds):
             bm = ot.Benchmark(prob.ss, f"soak{r}")
-            bm.addPlanner(ELAST(prob.si, model, cfg))
+            bm.addPlanner(ELAST(prob.si, model, cfg, builtin_checker=prob.builtin_checker))
             bm.addPlanner(oc.RRT(prob.si))
             bm.benchmark(ot.Request(0.05, 4096.0, per_round, 0.05, False, False, False))
             exp = bm.getRecordedExperimentData()

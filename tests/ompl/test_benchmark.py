@@ -13,7 +13,8 @@ def test_benchmark_runs_elast_and_stock_planners(fake, query, tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)  # Benchmark may write console logs
     with build_problem(fake, *query, ElastCfg(n_iter=1500)) as prob:
         bm = ot.Benchmark(prob.ss, "latent")
-        bm.addPlanner(ELAST(prob.si, fake, ElastCfg(n_iter=1500)))
+        bm.addPlanner(ELAST(prob.si, fake, ElastCfg(n_iter=1500),
+                              builtin_checker=prob.builtin_checker))
         bm.addPlanner(oc.RRT(prob.si))
         bm.addPlanner(oc.KPIECE1(prob.si))
         req = ot.Request(0.3, 4096.0, 5, 0.05, False, False, False)
@@ -47,7 +48,7 @@ def test_many_benchmark_runs_do_not_crash_or_grow(fake, query, tmp_path, monkeyp
     with build_problem(fake, *query, cfg) as prob:
         for _ in range(3):
             bm = ot.Benchmark(prob.ss, "soak")
-            bm.addPlanner(ELAST(prob.si, fake, cfg))
+            bm.addPlanner(ELAST(prob.si, fake, cfg, builtin_checker=prob.builtin_checker))
             bm.benchmark(ot.Request(0.05, 4096.0, 40, 0.05, False, False, False))
             assert len(bm.getRecordedExperimentData().planners[0].runs) == 40
             del bm

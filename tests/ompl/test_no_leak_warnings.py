@@ -28,7 +28,8 @@ SCRIPT = textwrap.dedent('''
     if MODE == "benchmark":
         with build_problem(model, z_start, z_goal, ElastCfg(n_iter=500)) as prob3:
             bm = ot.Benchmark(prob3.ss, "x")
-            bm.addPlanner(ELAST(prob3.si, model, ElastCfg(n_iter=500)))
+            bm.addPlanner(ELAST(prob3.si, model, ElastCfg(n_iter=500),
+                                  builtin_checker=prob3.builtin_checker))
             bm.benchmark(ot.Request(0.2, 1024.0, 3, 0.05, False, False, False))
             del bm
     print("done")
