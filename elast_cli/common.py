@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
-           "write_json", "setup_logging", "UsageError", "count", "non_negative", "seconds",
+           "write_json", "setup_logging", "UsageError", "CommandError", "count", "non_negative", "seconds",
            "check_out_dir", "check_out_file", "check_difficulty"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
@@ -19,6 +19,11 @@ MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parent
 class UsageError(Exception):
     """A command line that cannot mean anything: `elast` prints ``error: <message>`` and
     exits with status 2 before any work starts (a failure while working exits with 1)."""
+
+
+class CommandError(Exception):
+    """A failure while working (a missing or damaged file, say): `elast` prints
+    ``error: <message>`` and exits with status 1."""
 
 
 def resolve_env(name: str) -> str:
@@ -136,15 +141,15 @@ def load_model(env_id: str, model: str | None):
     from training import BundleError, load_bundle
     path = Path(model) if model else default_model_path(env_id)
     if model is None and not (path / "config.json").exists():
-        raise SystemExit(
-            f"error: no model is shipped for {env_id} (looked in {path}); train one: "
+        raise CommandError(
+            f"no model is shipped for {env_id} (looked in {path}); train one: "
             f"elast collect {short_name(env_id)} --out data/{short_name(env_id)} && "
             f"elast train {short_name(env_id)} --data data/{short_name(env_id)} "
             f"--out models/{short_name(env_id)}")
     try:
         return load_bundle(path, env_id=env_id)
     except BundleError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
 
 
 def write_json(path: str | Path, obj) -> None:

@@ -13,6 +13,7 @@ import sys
 import time
 
 from elast_cli.common import (
+    CommandError,
     UsageError,
     check_out_dir,
     check_out_file,
@@ -44,7 +45,7 @@ def cmd_train(args) -> None:
     try:
         ds = envs.load_dataset(args.data, env_id)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
     data = as_training_data(ds)
     cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
                   use_context=data.has_context, env_id=env_id)
@@ -52,7 +53,7 @@ def cmd_train(args) -> None:
         r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
                   threads=args.threads, reuse_representation=args.reuse_representation)
     except BundleError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
     per = ", ".join(f"{k} {v:.0f} s" for k, v in r.stage_seconds.items())
     print(f"trained {env_id} ({cfg.profile}, {cfg.encoder_kind}, seed {cfg.seed}) -> "
           f"{args.out}: {per}")
@@ -71,7 +72,7 @@ def cmd_train_baseline(args) -> None:
     try:
         ds = envs.load_dataset(args.data, env_id)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
     data = as_training_data(ds)
     cfg = baseline_profile(args.profile, args.kind)
     trainer = train_gcbc if args.kind == "gcbc" else train_visual_gcbc
@@ -79,7 +80,7 @@ def cmd_train_baseline(args) -> None:
         r = trainer(data, args.model, cfg, seed=args.seed, progress=not args.quiet,
                     overwrite=args.overwrite, threads=args.threads)
     except (BundleError, FileExistsError) as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
     print(f"trained {args.kind} for {env_id} ({args.profile}, seed {args.seed}) -> "
           f"{r.out_dir}: {r.seconds:.0f} s")
 
@@ -199,6 +200,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except CommandError as e:
+        if args.verbose:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         if args.verbose:
             raise

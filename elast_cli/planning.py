@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from elast_cli.common import (
+    CommandError,
     UsageError,
     check_difficulty,
     check_out_dir,
@@ -109,7 +110,7 @@ def make_controller(planner: str, model_path: Path | None, env_id: str, seed: in
     try:
         return GoalPolicyController(load_goal_policy(path, planner, env_id=env_id))
     except BundleError as e:
-        raise SystemExit(f"error: {e}") from None
+        raise CommandError(str(e)) from None
 
 
 def single_thread() -> None:

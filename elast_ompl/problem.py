@@ -23,6 +23,7 @@ it holds, and problems still open at exit are closed by an ``atexit`` hook. Resu
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import gc
 import logging
 import time
@@ -306,8 +307,36 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
                           edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=0.0,
                           n_nodes=1, n_iter_done=0, planner=planner.lower(), trivial=True,
                           message="start equals goal: trivial plan with no actions")
+    z_start, notes = _into_bounds(model, z_start, z_goal, cfg)
     with build_problem(model, z_start, z_goal, cfg, planner=planner) as prob:
-        return prob.solve(time_limit=time_limit, iteration_budget=iteration_budget)
+        res = prob.solve(time_limit=time_limit, iteration_budget=iteration_budget)
+    if notes:
+        msg = "; ".join(notes + ([res.message] if res.message else []))
+        log.warning("%s", msg)
+        status = PlanStatus.APPROXIMATE if res.status is PlanStatus.EXACT else res.status
+        res = dataclasses.replace(res, status=status, message=msg)
+    return res
+
+
+def _into_bounds(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
+                 cfg: ElastCfg) -> tuple[np.ndarray, list[str]]:
+    """A start latent outside the model's latent bounds (the data's range plus a margin:
+    an image unlike the training data) is moved onto them; a goal outside them stays where
+    it is, and no tree reaches it. Either way the plan can only be approximate: the notes
+    say why, in units of r_neigh."""
+    cal = Calibration.from_any(model.calibration)
+    lo, hi = np.asarray(cal.z_low, np.float32), np.asarray(cal.z_high, np.float32)
+    r = cfg.r_neigh_scale * float(cal.d_avg)
+    notes = []
+    for name, z in (("start", z_start), ("goal", z_goal)):
+        out = float(np.linalg.norm(z - np.clip(z, lo, hi)))
+        if out > 0:
+            notes.append(f"the {name} latent lies {out:.3g} ({out / r:.2g} r_neigh) outside "
+                         "the model's latent bounds: its image is unlike the training data"
+                         + ("; planning from the nearest latent inside them"
+                            if name == "start" else "; no plan can reach it, the plan is "
+                            "approximate"))
+    return np.clip(z_start, lo, hi).astype(np.float32), notes
 
 
 @atexit.register

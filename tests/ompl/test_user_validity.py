@@ -69,3 +69,13 @@ def test_an_invalid_start_is_refused(fake, query):
             lambda s: not _in_box(fake.positions(np.asarray(s[0:dim], np.float32)[None]))[0])
         status = prob.ss.solve(ob.plannerNonTerminatingCondition())
         assert status == ob.PlannerStatus.INVALID_START
+
+
+def test_latents_outside_the_bounds_give_an_approximate_plan_that_says_so(fake, query, caplog):
+    from elast_ompl import plan_with
+    far = fake.calibration.z_high + 5.0
+    res = plan_with("elast", fake, query[0], far, ElastCfg(n_iter=500))
+    assert res.status.value == "approximate" and "goal latent lies" in res.message
+    res = plan_with("elast", fake, far, query[1], ElastCfg(n_iter=500))
+    assert not res.exact and "start latent lies" in res.message  # never claimed exact
+    assert any("outside the model's latent bounds" in r.message for r in caplog.records)
