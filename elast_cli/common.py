@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 __all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
-           "write_json", "setup_logging", "UsageError", "CommandError", "count", "non_negative", "seconds",
-           "check_out_dir", "check_out_file", "check_difficulty"]
+           "write_json", "setup_logging", "UsageError", "CommandError", "count",
+           "non_negative", "seconds", "check_out_dir", "check_out_file", "check_difficulty"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
 MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))
