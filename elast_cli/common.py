@@ -12,7 +12,9 @@ __all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "loa
            "write_json", "setup_logging", "UsageError", "CommandError", "count",
            "non_negative", "seconds", "check_out_dir", "check_out_file", "check_difficulty"]
 
-#: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS)
+#: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS);
+#: the same directory as ``training.bundle.SHIPPED_MODELS_DIR`` (kept apart so that the
+#: command's parser starts without importing torch; a unit test checks they agree)
 MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))
 
 

@@ -198,8 +198,12 @@ def _shortcuts(model, env, zf, pf, ctx, radius, thr, rng, max_pairs=100_000):
     eu = np.linalg.norm(pf[i] - pf[j], axis=1)
     geo = np.minimum(env.unwrapped.geodesic_distances(pf[i], pf[j], context=ctx),
                      env.unwrapped.geodesic_distances(pf[j], pf[i], context=ctx))
-    wall = (geo > 1.5 * eu + 0.3) | ~np.isfinite(geo)
-    same = np.abs(geo - eu) < 0.05 * eu + 0.05
+    # tolerances in units of the state box: the block tasks' [-2, 2]^2 gives the 0.3 and
+    # 0.05 these figures were first measured with; Reach's metres and PlanarArm's radians
+    # scale alike
+    unit = env.unwrapped.cfg.half_size / 2.0
+    wall = (geo > 1.5 * eu + 0.3 * unit) | ~np.isfinite(geo)
+    same = np.abs(geo - eu) < 0.05 * eu + 0.05 * unit
     rej = (model.log_density(zf[i], zf[j]) < thr) & (model.log_density(zf[j], zf[i]) < thr)
     wall_rej = float(rej[wall].mean()) if wall.any() else float("nan")
     matched = same

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 # imports without touching ompl; the OMPL adapters load when first asked for.
 _EXPORTS = {
     "LatentModel": "elast_ompl.protocols", "Calibration": "elast_ompl.protocols",
+    "calibrate": "elast_ompl.protocols",
     "ElastCfg": "elast_ompl.planner.cfg", "PLANNER_DEFAULTS": "elast_ompl.planner.cfg",
     "env_defaults": "elast_ompl.planner.cfg",
     "plan": "elast_ompl.planner.search", "ElastSearch": "elast_ompl.planner.search",
@@ -87,4 +88,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         plan_with,
         quiet_ompl,
     )
-    from elast_ompl.protocols import Calibration, LatentModel
+    from elast_ompl.protocols import Calibration, LatentModel, calibrate

@@ -1,4 +1,4 @@
-"""MPC execution (METHOD.md section 5): encode -> plan -> act with the policy -> replan.
+"""MPC execution (docs/METHOD.md section 5): encode -> plan -> act with the policy -> replan.
 
 ``run_episode(env, model, goal_image, cfg)`` works on any environment with the gymnasium
 API (``reset() -> (obs, info)``, ``step(a) -> (obs, reward, terminated, truncated, info)``)

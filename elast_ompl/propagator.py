@@ -5,7 +5,8 @@ one state at a time (ELAST itself never calls it: it propagates whole batches in
 A rejected transition (density below thr(tau_t), variance above thr(tau_e), or a successor
 outside the latent bounds) is written as a state outside the bounds; the validity checker
 (``validity.bounds_checker``: ``satisfiesBounds``) then rejects it, so every stock planner
-respects exactly the rejection ELAST applies (MEASURED.md: tested on a 2-D wall).
+respects exactly the rejection ELAST applies (docs/SPEED.md "Prototype measurements":
+tested on a 2-D wall).
 
 Cost of one call (docs/SPEED.md, ``benchmarks/plan_speed.py``; shipped BlockS model, one
 thread, 2-core machine): about 49-53 us through ``si.propagate``, of which the model's own

@@ -15,12 +15,12 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Calibration", "LatentModel"]
+__all__ = ["Calibration", "LatentModel", "calibrate"]
 
 
 @dataclass(frozen=True)
 class Calibration:
-    """Data-derived constants the planner needs (METHOD.md section 3).
+    """Data-derived constants the planner needs (docs/METHOD.md section 3).
 
     All quantities are measured on the model's own training transitions.
 
@@ -58,6 +58,27 @@ class Calibration:
     def variance_threshold(self, tau_e: float) -> float:
         """Threshold for tau_e percent; raises KeyError with the calibrated values listed."""
         return _lookup(self.variance_thresholds, tau_e, "tau_e")
+
+    @classmethod
+    def from_transitions(cls, z: np.ndarray, z_next: np.ndarray, log_density: np.ndarray,
+                         variance: np.ndarray, margin: float = 0.1) -> Calibration:
+        """docs/METHOD.md section 3 on data transitions.
+
+        Args:
+            z, z_next: (N, D) consecutive data latents.
+            log_density: (N,) the density model's score of each data transition.
+            variance: (N,) the ensemble's predictive variance of each (z, a) of the data.
+            margin: the latent bounds are the data's range widened by this fraction of it.
+        """
+        zz = np.vstack([z, z_next])
+        lo, hi = zz.min(axis=0), zz.max(axis=0)
+        pad = margin * (hi - lo) + 1e-6
+        return cls(
+            d_avg=float(np.linalg.norm(z_next - z, axis=1).mean()),
+            z_low=(lo - pad).astype(np.float32), z_high=(hi + pad).astype(np.float32),
+            log_density_thresholds={t: float(np.percentile(log_density, t))
+                                    for t in (1, 2, 3, 5)},
+            variance_thresholds={t: float(np.percentile(variance, t)) for t in (95, 98, 99)})
 
     @classmethod
     def from_any(cls, obj: object) -> Calibration:
@@ -128,3 +149,26 @@ class LatentModel(Protocol):
         """Return the model conditioned on one context image ((H, W, 3) uint8), or itself
         when the environment has no context (then ``context_image`` must be None)."""
         ...
+
+
+def calibrate(model: LatentModel, z: np.ndarray, a: np.ndarray, z_next: np.ndarray,
+              margin: float = 0.1) -> Calibration:
+    """The Calibration of ``model`` from your own transitions: latents z (N, D) of the
+    data's states, the actions a (N, A) taken and the latents z_next (N, D) that followed
+    (encode your images with the model first). Scores every transition with the model's
+    ``log_density`` and ``predict`` (the variance across its members), then takes the
+    percentiles of docs/METHOD.md section 3; set the result as ``model.calibration``."""
+    z = np.ascontiguousarray(z, np.float32)
+    a = np.ascontiguousarray(a, np.float32)
+    z_next = np.ascontiguousarray(z_next, np.float32)
+    if z.ndim != 2 or z.shape != z_next.shape or a.ndim != 2 or a.shape[0] != z.shape[0]:
+        raise ValueError(f"need z (N, D), a (N, A), z_next (N, D); got {z.shape}, {a.shape}, "
+                         f"{z_next.shape}")
+    logd, var = [], []
+    for i in range(0, len(z), 4096):  # in batches: the model's memory stays small
+        sl = slice(i, i + 4096)
+        logd.append(np.asarray(model.log_density(z[sl], z_next[sl]), np.float64))
+        out = np.asarray(model.predict(z[sl], a[sl]), np.float64)  # (M, B, D)
+        var.append(((out - out.mean(0)) ** 2).mean(axis=(0, 2)))
+    return Calibration.from_transitions(z, z_next, np.concatenate(logd), np.concatenate(var),
+                                        margin)

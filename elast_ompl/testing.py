@@ -11,7 +11,7 @@ protocol checker for any LatentModel.
   spread apart outside the data's support (|x|, |y| <= 0.9, where its calibration data
   lies), so variance rejection keeps plans off the rim between the support and the
   square. It is calibrated from its own random transitions with the percentile rule of
-  METHOD.md section 3.
+  docs/METHOD.md section 3.
 * ``RandomMLPModel``: ELAST's network sizes with random weights, for timing.
 * ``PointMassEnv``: the world behind the gymnasium API (image observations,
   ``info["success"]``), so MPC runs without a simulator.
@@ -146,22 +146,8 @@ class PointMassWorld:
 
 def calibration_from_transitions(z: np.ndarray, z_next: np.ndarray, log_density: np.ndarray,
                                  variance: np.ndarray, margin: float = 0.05) -> Calibration:
-    """METHOD.md section 3 on data transitions.
-
-    Args:
-        z, z_next: (N, D) consecutive data latents.
-        log_density: (N,) the density model's score of each data transition.
-        variance: (N,) the ensemble's predictive variance of each (z, a) of the data.
-        margin: the latent bounds are the data's range widened by this fraction of it.
-    """
-    zz = np.vstack([z, z_next])
-    lo, hi = zz.min(axis=0), zz.max(axis=0)
-    pad = margin * (hi - lo) + 1e-6
-    return Calibration(
-        d_avg=float(np.linalg.norm(z_next - z, axis=1).mean()),
-        z_low=(lo - pad).astype(np.float32), z_high=(hi + pad).astype(np.float32),
-        log_density_thresholds={t: float(np.percentile(log_density, t)) for t in (1, 2, 3, 5)},
-        variance_thresholds={t: float(np.percentile(variance, t)) for t in (95, 98, 99)})
+    """``Calibration.from_transitions`` with the fake model's 5 % margin."""
+    return Calibration.from_transitions(z, z_next, log_density, variance, margin)
 
 
 # --- the fake model -----------------------------------------------------------------------
@@ -298,8 +284,9 @@ class RandomMLPModel:
 
     Three dynamics members 18 -> 64 -> 64 -> 64 -> 16 (LeakyReLU, residual: z' = z + f),
     a density MLP 32 -> 64 -> 64 -> 64 -> 1 and a policy 32 -> 64 -> 64 -> 64 -> 2, all in
-    float32 numpy like the trained model's hot calls (MEASURED.md: about 53 us for one
-    sample, 2 us a sample in batches of 64). Calibrated on its own random transitions.
+    float32 numpy like the trained model's hot calls (docs/SPEED.md "Prototype
+    measurements": about 53 us for one sample, 2 us a sample in batches of 64). Calibrated
+    on its own random transitions.
     ``encode`` is a fixed random projection of the image.
     """
 

@@ -21,7 +21,8 @@ short name         posts (``info["state"]``)
 - Action ``a`` in ``[-1, 1]^2``: the driven end's velocity ``a * max_speed`` (0.25 m/s, 2.5 cm
   per axis per 0.1 s step), through velocity actuators whose force is limited to
   ``end_force`` (1 N). The limit is what keeps the cable out of the posts: a stiff hold
-  pulls it through them (MEASURED.md); a force-limited end stops when the cable is caught.
+  pulls it through them (docs/SPEED.md "Prototype measurements"); a force-limited end
+  stops when the cable is caught.
 - Posts are vertical capsules (exact capsule-capsule contacts; MuJoCo's cylinder contacts
   are approximate and let the cable through) on bodies of their own (moved through
   ``body_pos``), frictionless, with a 4 mm contact margin; invisible walls just outside the

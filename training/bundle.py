@@ -4,7 +4,7 @@ A bundle is a directory::
 
     config.json        format, env id, the TrainCfg, shapes, sha256 of weights.pt
     weights.pt         state dicts of every module (torch.save)
-    calibration.json   METHOD.md section 3: d_avg, r_neigh, r_discard, bounds, thresholds
+    calibration.json   docs/METHOD.md section 3: d_avg, r_neigh, r_discard, bounds, thresholds
     fingerprint.json   the training dataset's identity (env, seed, size, shard checksums)
     metrics/*.csv      per-step training metrics of every stage
     baselines/<kind>/  optional GCBC baselines trained beside it (``training.gcbc``)
@@ -40,9 +40,14 @@ from training.models import (
 from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
 
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
-           "runtime_from_modules", "read_json_object", "seal_config", "check_sealed"]
+           "runtime_from_modules", "read_json_object", "seal_config", "check_sealed",
+           "load_shipped", "SHIPPED_MODELS_DIR"]
 
 BUNDLE_FORMAT = "elast-bundle/1"
+#: the bundles shipped with the repository, models/<ShortName>/ (override: ELAST_MODELS);
+#: the `elast` command's default models (``elast_cli.common.MODELS_DIR``) are these
+SHIPPED_MODELS_DIR = Path(os.environ.get("ELAST_MODELS",
+                                         Path(__file__).resolve().parents[1] / "models"))
 #: the files whose checksums config.json carries
 BUNDLE_FILES = ("weights.pt", "calibration.json", "fingerprint.json")
 #: the keys load_bundle reads from config.json
@@ -262,6 +267,19 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
                               "config") from e
     return runtime_from_modules(m, cfg, conf["env_id"], np.asarray(conf["action_low"], np.float32),
                                 np.asarray(conf["action_high"], np.float32), calib)
+
+
+def load_shipped(env: str) -> TrainedLatentModel:
+    """The shipped (seed-0, quick-profile) model of an environment: ``"BlockS"`` or
+    ``"elast/BlockS-v0"`` -> the TrainedLatentModel of ``models/BlockS``."""
+    short = _short_env(env)
+    path = SHIPPED_MODELS_DIR / short
+    if not (path / "config.json").exists():
+        have = sorted(p.name for p in SHIPPED_MODELS_DIR.glob("*") if (p / "config.json").exists()
+                      and "_" not in p.name)
+        raise BundleError(f"no model is shipped for {env!r} (looked in {path}); shipped: "
+                          f"{have}; train one with `elast train {short} ...`")
+    return load_bundle(path, env_id=short)
 
 
 def _short_env(env_id: str) -> str:

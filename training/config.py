@@ -30,7 +30,7 @@ class EncoderCfg:
     #: the encoder and the latent is not dynamics-consistent; too big: latents shrink together.
     k_h: float = 1.0
     #: K_h ramps from 0 to k_h over this many iterations; without the ramp the latent
-    #: collapsed in the prototype (MEASURED.md).
+    #: collapsed in the prototype (docs/SPEED.md "Prototype measurements").
     k_h_ramp: int = 200
     batch_size: int = 64
     #: contexts per batch for parameterised environments (appendix: 8 x 64 transitions).

@@ -2,7 +2,7 @@
 
 Images enter as float tensors (B, C, 64, 64) already scaled to [0, 1] and centred by the
 dataset mean image (see ``ImageNormaliser``); centring is what keeps the CPC latent from
-collapsing on raw images (MEASURED.md).
+collapsing on raw images (docs/SPEED.md "Prototype measurements").
 """
 
 from __future__ import annotations

@@ -85,7 +85,7 @@ def encode_dataset(encoder, norm, data: TrainingData, ctx_norm=None,
 
 def calibrate(model: TrainedLatentModel, z: np.ndarray, a: np.ndarray, z_next: np.ndarray,
               cfg: TrainCfg, z_all: np.ndarray, batch: int = 4096) -> ModelCalibration:
-    """METHOD.md section 3 on the data transitions (z -> z_next under a)."""
+    """docs/METHOD.md section 3 on the data transitions (z -> z_next under a)."""
     logd, var = [], []
     for i in range(0, len(z), batch):
         logd.append(model.log_density(z[i:i + batch], z_next[i:i + batch]))

@@ -2,7 +2,8 @@
 
 The planner's hot calls (``predict``, ``log_density``, ``propose_action``) run in numpy on
 weights exported from torch: for batches of tens to hundreds a numpy MLP beats torch's
-per-op overhead on the CPU (MEASURED.md). Only ``encode`` runs the torch CNN.
+per-op overhead on the CPU (docs/SPEED.md "Prototype measurements"). Only ``encode`` runs
+the torch CNN.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ __all__ = ["ModelCalibration", "TrainedLatentModel", "NumpyMLP", "NumpyEnsemble"
 
 @dataclass(frozen=True)
 class ModelCalibration:
-    """Same attributes as ``elast_ompl.Calibration`` (METHOD.md section 3)."""
+    """Same attributes as ``elast_ompl.Calibration`` (docs/METHOD.md section 3)."""
 
     d_avg: float
     z_low: np.ndarray

@@ -19,7 +19,7 @@ TAU_E_CHOICES = (95, 98, 99)
 
 @dataclass(frozen=True)
 class ElastCfg:
-    """Configuration of one ELAST query (METHOD.md section 4, appendix Table 3).
+    """Configuration of one ELAST query (docs/METHOD.md section 4, appendix Table 3).
 
     Attributes:
         n_iter: candidate expansions per query; rejected and discarded candidates count
@@ -45,7 +45,7 @@ class ElastCfg:
             cannot leave the densest part of the data. Too large: the tree wanders where the
             dynamics model is guessing.
         goal_radius: a node this close (latent Euclidean) to z_goal may connect to it.
-            None means r_neigh (METHOD.md's suggestion). Under OMPL the goal's threshold
+            None means r_neigh (docs/METHOD.md section 3). Under OMPL the goal's threshold
             (set from this value by ``build_problem``) is the radius used. Too large: the
             last edge is a long jump that the policy cannot execute (it is still density-
             and variance-checked). Too small: exact solutions become rare.
@@ -75,8 +75,8 @@ class ElastCfg:
             inserted earlier in the same batch), choose-parent and rewiring themselves are
             sequential and exact. batch_size=1 is the unbatched algorithm. Too large: the
             tree grows in coarser steps and a time limit is checked less often. Too small:
-            per-call overhead dominates (MEASURED.md: 53 us for one sample, 2 us a sample in
-            batches of 64).
+            per-call overhead dominates (docs/SPEED.md "Prototype measurements": 53 us for
+            one sample, 2 us a sample in batches of 64).
         use_rejection: False is the "no rejection" ablation (D.2): no density or variance
             test on expansions or edges. States outside the latent bounds are still
             rejected (they are not in the OMPL state space).

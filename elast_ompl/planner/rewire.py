@@ -1,4 +1,4 @@
-"""Choose-parent and rewiring (METHOD.md section 4 step 4), batched around the model calls.
+"""Choose-parent and rewiring (docs/METHOD.md section 4 step 4), batched around the model calls.
 
 For a batch of K new nodes the work splits in three:
 

@@ -1,6 +1,6 @@
 """ELAST's search in pure numpy: ``plan(model, z_start, z_goal, cfg)`` and ``ElastSearch``.
 
-This is the algorithm (METHOD.md section 4); the ``ob.Planner`` in ``elast.py`` only moves
+This is the algorithm (docs/METHOD.md section 4); the ``ob.Planner`` in ``elast.py`` only moves
 states across the OMPL boundary around it. One iteration of the paper's loop
 
     select a node -> sample an action -> propagate with the ensemble mean -> reject

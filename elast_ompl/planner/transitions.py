@@ -1,6 +1,6 @@
 """The planner's view of a LatentModel: batched propagation and the rejection tests.
 
-One place defines what a valid transition is (METHOD.md sections 3 and 4), for ELAST's
+One place defines what a valid transition is (docs/METHOD.md sections 3 and 4), for ELAST's
 expansions and edges and for the stock planners' one-state propagator alike:
 
 * an expansion z -> z' = mean_m predict_m(z, a) is valid iff

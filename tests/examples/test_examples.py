@@ -126,3 +126,10 @@ def test_rewire_path_cost_example(tmp_path):
     assert out["queries"] == 2
     for label in ("rewiring", "no rewiring"):
         assert 0 <= out[label]["exact"] <= 2 and out[label]["latent_cost_mean"] > 0
+
+
+def test_own_model_example(tmp_path):
+    """docs/API.md's example: a user's own gymnasium env and model, calibrated from its own
+    transitions, planned and executed with run_episode."""
+    r = _run([sys.executable, str(ROOT / "examples" / "own_model.py"), "--test"], tmp_path)
+    assert "episode: success" in r.stdout, r.stdout

@@ -195,3 +195,10 @@ def test_a_chunk_planned_under_a_time_cap_is_stale(tmp_path, monkeypatch):
     assert store.load(ch) is None
     store.save(ch, _fake_result(2, 0, [True, False]) | {"time_limit_s": None})
     assert store.load(ch) is not None
+
+
+def test_the_cli_and_training_agree_on_the_shipped_models():
+    pytest.importorskip("torch")
+    from elast_cli.common import MODELS_DIR
+    from training.bundle import SHIPPED_MODELS_DIR
+    assert MODELS_DIR == SHIPPED_MODELS_DIR
