@@ -7,7 +7,9 @@ Two columns are added to every run in the log, in OMPL's log convention (``name 
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -26,9 +28,15 @@ EXTRA_COLUMNS = ("final latent distance to goal REAL", "tree size INTEGER")
 def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list[str], *,
                   runs: int, out_dir: str | Path, env_id: str, time_limit: float | None = None,
                   n_iter: int | None = None, seed: int = 0, memory_mb: float = 4096.0,
-                  **planner_overrides) -> dict:
+                  variant: str | None = None, **planner_overrides) -> dict:
     """Benchmark ``planners`` on one latent query; returns a summary dict (per planner:
-    solved fraction, median time, median goal distance, median tree size)."""
+    solved fraction, median time, median goal distance, median tree size).
+
+    The experiment is named ``<Env>_latent_query`` (OMPL's log parser keeps only a name's
+    last word); the planner settings (ElastCfg and the budget) are experiment parameters;
+    ``variant`` (an ablation's name) is appended to ELAST's planner name
+    (``ELAST_no_rewire``), so Planner Arena tells the variants apart. OMPL's progress goes to
+    stderr, never to stdout."""
     from ompl import base as ob
     from ompl import tools as ot
 
@@ -46,10 +54,14 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
     quiet_ompl("warn")
     extra: dict[str, list[tuple[float, int]]] = {}
     with build_problem(model, z_start, z_goal, cfg) as prob:
-        bench = ot.Benchmark(prob.ss, f"{short} latent query")
+        bench = ot.Benchmark(prob.ss, f"{short}_latent_query")
+        for key, value in experiment_parameters(cfg, time_limit, seed).items():
+            bench.addExperimentParameter(key, *value)
         made = []
         for name in planners:
             p = make_planner(name, prob.si, model, cfg, builtin_checker=prob.builtin_checker)
+            if name == "elast" and variant:
+                p.setName(f"ELAST_{variant}")
             made.append(p)
             bench.addPlanner(p)
 
@@ -75,7 +87,8 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
         # time, memory, runs, progress update period, progress bar, save console, simplify
         req = ot.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False)
         t0 = time.perf_counter()
-        bench.benchmark(req)
+        with _stdout_to_stderr():  # OMPL prints its progress bar on the C stdout
+            bench.benchmark(req)
         wall = time.perf_counter() - t0
         bench.saveResultsToFile(str(log_path))
         bench.setPostRunEvent(lambda planner, run: None)
@@ -93,6 +106,33 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
             "reached_fraction": float((d <= prob.goal_radius + 1e-6).mean()),
             "tree_size_median": float(np.median(s))}
     return summary
+
+
+def experiment_parameters(cfg, time_limit: float, seed: int) -> dict[str, tuple[str, str]]:
+    """The planner settings as OMPL experiment parameters: name -> (type, value)."""
+    import dataclasses
+    out = {"time_limit": ("REAL", f"{time_limit:g}"), "seed": ("INTEGER", str(seed))}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if v is None:
+            continue
+        kind = ("BOOLEAN" if isinstance(v, bool) else "INTEGER" if isinstance(v, int)
+                else "REAL" if isinstance(v, float) else "VARCHAR(128)")
+        out[f.name] = (kind, str(int(v)) if isinstance(v, bool) else str(v))
+    return out
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def add_run_columns(log_path: Path, extra: dict[str, list[tuple[float, int]]]) -> None:

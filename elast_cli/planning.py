@@ -510,7 +510,8 @@ def cmd_benchmark(args) -> None:
     z_start, z_goal = bound.encode(np.stack([start_image, task.goal_image]))
     r = run_benchmark(bound, z_start, z_goal, planners, runs=args.runs,
                       time_limit=args.time_limit, out_dir=Path(args.out), env_id=env_id,
-                      n_iter=args.n_iter, seed=args.seed, **planner_overrides(args))
+                      n_iter=args.n_iter, seed=args.seed, variant=args.ablation,
+                      **planner_overrides(args))
     print(json.dumps(r, indent=1))
 
 

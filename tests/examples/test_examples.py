@@ -59,13 +59,21 @@ def test_cli_evaluate_and_plan(tmp_path):
 def test_cli_benchmark_builds_database(tmp_path):
     import sqlite3
     elast = [sys.executable, "-m", "elast_cli.main"]
-    _run(elast + ["benchmark", "BlockS", "--planners", "elast,rrt", "--runs", "2",
-                  "--time-limit", "0.3", "--n-iter", "1000", "--out", str(tmp_path / "b")],
-         tmp_path)
+    r = _run(elast + ["benchmark", "BlockS", "--planners", "elast,rrt", "--runs", "2",
+                      "--time-limit", "0.3", "--n-iter", "1000", "--ablation", "no_rewire",
+                      "--out", str(tmp_path / "b")], tmp_path)
+    summary = json.loads(r.stdout)  # stdout is the JSON alone: OMPL's progress went elsewhere
+    assert set(summary["planners"]) == {"ELAST_no_rewire", "RRT"}
     con = sqlite3.connect(tmp_path / "b" / "benchmark.db")
     cols = [row[1] for row in con.execute("pragma table_info(runs)")]
     assert "final_latent_distance_to_goal" in cols and "tree_size" in cols
     assert con.execute("select count(*) from runs").fetchone()[0] == 4
+    # the experiment's name is kept whole and the planner settings are its parameters
+    exp_cols = [row[1] for row in con.execute("pragma table_info(experiments)")]
+    name, n_iter, rewire = con.execute("select name, n_iter, rewire from experiments").fetchone()
+    assert name == "BlockS_latent_query" and n_iter == 1000 and rewire == 0, exp_cols
+    planners = {row[0] for row in con.execute("select name from plannerConfigs")}
+    assert any("ELAST_no_rewire" in p for p in planners), planners
     con.close()
 
 
