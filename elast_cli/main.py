@@ -37,15 +37,37 @@ def cmd_collect(args) -> None:
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
 
 
-def cmd_train(args) -> None:
+def _load_data(data: str, env_id: str):
+    """A dataset directory, or ``minari:<dataset id>`` (a local Minari dataset)."""
     import envs
+    from envs.minari_io import MINARI_PREFIX, load_minari
+    try:
+        if data.startswith(MINARI_PREFIX):
+            ds = load_minari(data[len(MINARI_PREFIX):])
+            if envs.resolve_env_id(ds.env_id) != env_id:
+                raise ValueError(f"{data} is a dataset of {ds.env_id}, not of {env_id}")
+            return ds
+        return envs.load_dataset(data, env_id)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        raise CommandError(str(e)) from None
+
+
+def cmd_export_minari(args) -> None:
+    from envs.minari_io import export_minari
+    ds = _load_data(args.data, resolve_env(args.env))
+    try:
+        name = export_minari(ds, args.out, overwrite=args.overwrite)
+    except ValueError as e:
+        raise CommandError(str(e)) from None
+    print(f"{ds.env_id}: {ds.n_episodes} episodes -> Minari dataset {name!r} (train on it: "
+          f"elast train {args.env} --data minari:{name} --out ...)")
+
+
+def cmd_train(args) -> None:
     from training import BundleError, as_training_data, profile, train
     env_id = resolve_env(args.env)
     check_out_dir(args.out, "--out")
-    try:
-        ds = envs.load_dataset(args.data, env_id)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
-        raise CommandError(str(e)) from None
+    ds = _load_data(args.data, env_id)
     data = as_training_data(ds)
     cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
                   use_context=data.has_context, env_id=env_id)
@@ -60,7 +82,6 @@ def cmd_train(args) -> None:
 
 
 def cmd_train_baseline(args) -> None:
-    import envs
     from training import (
         BundleError,
         as_training_data,
@@ -69,10 +90,7 @@ def cmd_train_baseline(args) -> None:
         train_visual_gcbc,
     )
     env_id = resolve_env(args.env)
-    try:
-        ds = envs.load_dataset(args.data, env_id)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
-        raise CommandError(str(e)) from None
+    ds = _load_data(args.data, env_id)
     data = as_training_data(ds)
     cfg = baseline_profile(args.profile, args.kind)
     trainer = train_gcbc if args.kind == "gcbc" else train_visual_gcbc
@@ -136,7 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train encoder, ensemble, density and policy")
     t.add_argument("env")
-    t.add_argument("--data", required=True)
+    t.add_argument("--data", required=True,
+                   help="a dataset directory (elast collect), or minari:<dataset id>")
     t.add_argument("--out", required=True)
     t.add_argument("--seed", type=non_negative, default=0)
     t.add_argument("--profile", choices=["quick", "paper"], default="quick")
@@ -164,6 +183,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--overwrite", action="store_true")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_train_baseline)
+
+    x = sub.add_parser("export-minari", help="write a dataset as a Minari dataset "
+                       "(optional: pip install minari h5py)")
+    x.add_argument("env")
+    x.add_argument("--data", required=True, help="the dataset directory")
+    x.add_argument("--out", required=True, help="the Minari dataset id, e.g. "
+                   "elast/BlockS-random-v0")
+    x.add_argument("--overwrite", action="store_true")
+    x.set_defaults(func=cmd_export_minari)
 
     d = sub.add_parser("diagnose", help="quality figures on fresh held-out data")
     d.add_argument("env")

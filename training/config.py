@@ -170,7 +170,13 @@ class TrainCfg:
 #: block (``context_glimpse``). Measured in docs/MODELS.md ("BlockParam8").
 ENV_TRAIN_OVERRIDES: dict[str, dict] = {
     "elast/BlockParam8-v0": {"encoder_context": "difference", "context_glimpse": 8},
+    # PlanarArm: the same lesson, measured on its seed-0 model (docs/MODELS.md, "PlanarArm")
+    "elast/PlanarArm-v0": {"encoder_context": "difference"},
 }
+
+#: Per-environment departures from the ``quick`` profile only (the ``paper`` profile's
+#: budgets are larger already). Each is measured in docs/MODELS.md.
+QUICK_OVERRIDES: dict[str, dict] = {}
 
 
 def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
@@ -210,8 +216,21 @@ def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
         policy=dataclasses.replace(cfg.policy, hidden=hidden),
     )
     if name != "tiny" and env_id in ENV_TRAIN_OVERRIDES:
-        cfg = dataclasses.replace(cfg, **ENV_TRAIN_OVERRIDES[env_id])
+        cfg = apply_overrides(cfg, ENV_TRAIN_OVERRIDES[env_id])
+    if name == "quick" and env_id in QUICK_OVERRIDES:
+        cfg = apply_overrides(cfg, QUICK_OVERRIDES[env_id])
     return cfg
+
+
+def apply_overrides(cfg: TrainCfg, overrides: dict) -> TrainCfg:
+    """``cfg`` with ``overrides`` applied; a dict value updates that sub-config's fields
+    (``{"policy": {"iterations": 100_000}}``), anything else replaces the field."""
+    kw = {}
+    for key, value in overrides.items():
+        current = getattr(cfg, key)
+        kw[key] = (dataclasses.replace(current, **value)
+                   if isinstance(value, dict) and dataclasses.is_dataclass(current) else value)
+    return dataclasses.replace(cfg, **kw)
 
 
 # --- behavioural-cloning baselines (appendix C.3, C.7) ----------------------------------
