@@ -1,6 +1,8 @@
 """Simulated environments of ELAST (appendix B), their test cases and their random datasets.
 
-Importing ``envs`` registers four gymnasium environments (PyBullet, DIRECT mode):
+Importing ``envs`` registers every environment with gymnasium, without importing pybullet or
+mujoco (the class of an environment loads when it is made). Four block environments
+(PyBullet, DIRECT mode):
 
 =================  =========================  ==========  =====================================
 short name         id                         step limit  context (appended to info["state"])
@@ -51,17 +53,24 @@ from typing import Any
 
 import gymnasium as gym
 
-from envs.arm import PlanarArmCfg, PlanarArmEnv
-from envs.block import (
-    BlockAsymEnv,
-    BlockCfg,
-    BlockEnv,
-    BlockParam8Env,
-    BlockParamEnv,
-    BlockSEnv,
-    Task,
-)
-from envs.reach import ReachCfg, ReachEnv
+# The environment classes load on first use (PEP 562): ``import envs`` (the ids, datasets,
+# ``resolve_env_id``) needs neither pybullet nor mujoco; ``envs.make`` imports the one asked.
+_LAZY = {"PlanarArmCfg": "envs.arm", "PlanarArmEnv": "envs.arm", "BlockAsymEnv": "envs.block",
+         "BlockCfg": "envs.block", "BlockEnv": "envs.block", "BlockParam8Env": "envs.block",
+         "BlockParamEnv": "envs.block", "BlockSEnv": "envs.block", "Task": "envs.block",
+         "ReachCfg": "envs.reach", "ReachEnv": "envs.reach"}
+
+
+def __getattr__(name: str):
+    try:
+        module = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'envs' has no attribute {name!r}") from None
+    import importlib
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 ENV_IDS: dict[str, str] = {
     "BlockS": "elast/BlockS-v0",
@@ -69,34 +78,35 @@ ENV_IDS: dict[str, str] = {
     "BlockParam": "elast/BlockParam-v0",
     "BlockParam8": "elast/BlockParam8-v0",
 }
-_ENTRY_POINTS: dict[str, type[BlockEnv]] = {
-    "BlockS": BlockSEnv,
-    "BlockAsym": BlockAsymEnv,
-    "BlockParam": BlockParamEnv,
-    "BlockParam8": BlockParam8Env,
-}
 ARM_IDS: dict[str, str] = {
     "PlanarArm": "elast/PlanarArm-v0",
     "Reach": "elast/Reach-v0",
 }
-_ARM_ENTRY_POINTS: dict[str, type[BlockEnv]] = {
-    "PlanarArm": PlanarArmEnv,
-    "Reach": ReachEnv,
-}
-
-
 # by name only: importing envs must not import metaworld or mujoco
 METAWORLD_IDS: dict[str, str] = {
     "Button": "elast/Button-v0",
     "Drawer": "elast/Drawer-v0",
     "Hammer": "elast/Hammer-v0",
 }
-
-
 # by name only: importing envs must not import mujoco
 CABLE_IDS: dict[str, str] = {
     "Cable": "elast/Cable-v0",
     "CableParam": "elast/CableParam-v0",
+}
+#: each environment's class, as gymnasium's entry point
+ENTRY_POINTS: dict[str, str] = {
+    "BlockS": "envs.block:BlockSEnv", "BlockAsym": "envs.block:BlockAsymEnv",
+    "BlockParam": "envs.block:BlockParamEnv", "BlockParam8": "envs.block:BlockParam8Env",
+    "PlanarArm": "envs.arm:PlanarArmEnv", "Reach": "envs.reach:ReachEnv",
+    "Button": "envs.metaworld_tasks:ButtonEnv", "Drawer": "envs.metaworld_tasks:DrawerEnv",
+    "Hammer": "envs.metaworld_tasks:HammerEnv", "Cable": "envs.cable:CableEnv",
+    "CableParam": "envs.cable:CableParamEnv",
+}
+#: appendix Table 6: steps before an episode is truncated (each class's
+#: ``default_max_steps``; tests/envs checks they agree)
+STEP_LIMITS: dict[str, int] = {
+    "BlockS": 100, "BlockAsym": 100, "BlockParam": 50, "BlockParam8": 100, "PlanarArm": 75,
+    "Reach": 150, "Button": 75, "Drawer": 75, "Hammer": 75, "Cable": 50, "CableParam": 50,
 }
 
 
@@ -105,20 +115,10 @@ def _all_ids() -> dict[str, str]:
 
 
 def _register() -> None:
-    entry_points = {**_ENTRY_POINTS, **_ARM_ENTRY_POINTS}
-    for short, env_id in {**ENV_IDS, **ARM_IDS}.items():
+    for short, env_id in _all_ids().items():
         if env_id not in gym.registry:
-            cls = entry_points[short]
-            gym.register(id=env_id, entry_point=f"{cls.__module__}:{cls.__name__}",
-                         max_episode_steps=cls.default_max_steps)
-    for short, env_id in METAWORLD_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"envs.metaworld_tasks:{short}Env",
-                         max_episode_steps=75)  # appendix Table 6
-    for short, env_id in CABLE_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"envs.cable:{short}Env",
-                         max_episode_steps=50)  # appendix Table 6
+            gym.register(id=env_id, entry_point=ENTRY_POINTS[short],
+                         max_episode_steps=STEP_LIMITS[short])
 
 
 _register()
@@ -173,8 +173,10 @@ from envs.dataset import (  # noqa: E402
 __all__ = [
     "ARM_IDS",
     "CABLE_IDS",
+    "ENTRY_POINTS",
     "ENV_IDS",
     "METAWORLD_IDS",
+    "STEP_LIMITS",
     "BlockAsymEnv",
     "BlockCfg",
     "BlockEnv",

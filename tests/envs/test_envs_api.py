@@ -145,3 +145,16 @@ def test_envs_never_imports_torch_ompl_or_sibling_packages():
             "bad = [m for m in ('torch', 'ompl', 'training', 'elast_ompl') if m in sys.modules]; "
             "sys.exit(str(bad) if bad else 0)")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_step_limits_agree_with_the_classes():
+    """envs.STEP_LIMITS registers Table 6's limits without importing the simulators; each
+    class's default_max_steps says the same."""
+    import importlib
+    for short, ep in envs.ENTRY_POINTS.items():
+        module, cls = ep.split(":")
+        try:
+            klass = getattr(importlib.import_module(module), cls)
+        except ImportError:  # metaworld or mujoco not installed
+            continue
+        assert klass.default_max_steps == envs.STEP_LIMITS[short], short

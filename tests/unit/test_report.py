@@ -202,3 +202,17 @@ def test_the_cli_and_training_agree_on_the_shipped_models():
     from elast_cli.common import MODELS_DIR
     from training.bundle import SHIPPED_MODELS_DIR
     assert MODELS_DIR == SHIPPED_MODELS_DIR
+
+
+def test_the_grid_and_the_cli_parser_need_no_simulator():
+    """The unit tier runs without pybullet and mujoco: the grid's cells, their commands and
+    their expected planner configs come from names and configs alone."""
+    import subprocess
+    import sys
+    code = ("import sys; sys.modules['pybullet'] = None; sys.modules['mujoco'] = None\n"
+            "from elast_cli import report\n"
+            "cells = report.build_grid()\n"
+            "cfg = report.expected_planner_cfg(report.Cell('PlanarArm', 'elast', '', 0))\n"
+            "assert cfg['n_iter'] > 0 and len(cells) > 300\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
