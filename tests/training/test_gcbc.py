@@ -152,8 +152,9 @@ def test_baseline_of_another_encoder_refused(trained, tmp_path):
     torch.save(state, other / "weights.pt")
     conf = json.loads((other / "config.json").read_text())
     conf["weights_sha256"] = gcbc._sha256(other / "weights.pt")
-    (other / "config.json").write_text(json.dumps(conf))
-    load_bundle(other)  # a valid bundle ...
+    from training.bundle import BUNDLE_FILES, seal_config
+    (other / "config.json").write_text(json.dumps(seal_config(other, conf, BUNDLE_FILES)))
+    load_bundle(other)  # a valid bundle (as a retrain writes it) ...
     for kind in TRAINERS:
         with pytest.raises(BundleError, match="trained beside another model"):
             load_goal_policy(other, kind)  # ... but not the one its baselines were trained on

@@ -338,12 +338,47 @@ def test_wrong_env_refused(tiny_bundle):
 
 
 def test_mismatched_config_refused(tiny_bundle, tmp_path):
+    from training.bundle import BUNDLE_FILES, seal_config
     bad = tmp_path / "bad"
     shutil.copytree(tiny_bundle, bad)
     conf = json.loads((bad / "config.json").read_text())
     conf["train_cfg"]["ensemble"]["hidden"] = [32, 32, 32]
     (bad / "config.json").write_text(json.dumps(conf))
+    with pytest.raises(BundleError, match="config.json was edited"):
+        load_bundle(bad)
+    # sealed again (as a run of another config writes it), the weights no longer fit
+    (bad / "config.json").write_text(json.dumps(seal_config(bad, conf, BUNDLE_FILES)))
     with pytest.raises(BundleError, match="do not match config.json"):
+        load_bundle(bad)
+
+
+@pytest.mark.parametrize("name,damage,says", [
+    ("config.json", "missing", "config.json is missing"),
+    ("config.json", "{not json", "config.json is not valid JSON"),
+    ("config.json", "[1, 2]", "holds a JSON list, not an object"),
+    ("config.json", "drop:env_id", "lacks 'env_id'"),
+    ("calibration.json", "missing", "calibration.json is missing"),
+    ("calibration.json", "{not json", "calibration.json does not match config.json"),
+    ("calibration.json", "edit", "calibration.json does not match config.json"),
+    ("fingerprint.json", "edit", "fingerprint.json does not match config.json"),
+])
+def test_a_damaged_bundle_file_is_refused_by_name(tiny_bundle, tmp_path, name, damage, says):
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny_bundle, bad)
+    f = bad / name
+    if damage == "missing":
+        f.unlink()
+    elif damage.startswith("drop:"):
+        conf = json.loads(f.read_text())
+        del conf[damage[5:]]
+        f.write_text(json.dumps(conf))
+    elif damage == "edit":
+        obj = json.loads(f.read_text())
+        obj["edited"] = 1
+        f.write_text(json.dumps(obj))
+    else:
+        f.write_text(damage)
+    with pytest.raises(BundleError, match=says):
         load_bundle(bad)
 
 
@@ -427,9 +462,19 @@ def test_interrupted_training_resumes(tmp_path, dot_data, monkeypatch):
         load_bundle(tmp_path / "m")
     with pytest.raises(RuntimeError, match="another config"):
         train(dot_data, tmp_path / "m", profile("tiny", seed=3), progress=False)
-    monkeypatch.setattr(pipeline, "fit", real_fit)
+    runs = {}
+
+    def recording_fit(stage, *a, **kw):
+        runs[stage] = real_fit(stage, *a, **kw)
+        return runs[stage]
+    monkeypatch.setattr(pipeline, "fit", recording_fit)
     r = train(dot_data, tmp_path / "m", profile("tiny"), progress=False)
-    assert "encoder" not in r.stage_seconds or r.stage_seconds["encoder"] < 0.5  # resumed
+    enc = runs["encoder"]
+    assert enc.resumed_from == enc.iterations  # finished before: not trained again
+    # the recorded time counts the interrupted run's training too
+    assert r.stage_seconds["encoder"] == enc.seconds > 0
+    assert enc.earlier_seconds <= enc.seconds < enc.earlier_seconds + 1.0
+    assert r.seconds >= enc.earlier_seconds
     load_bundle(tmp_path / "m")
 
 
