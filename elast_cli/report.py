@@ -701,6 +701,26 @@ def make_report_figures(store: GridStore, img_dir: Path, *, cases: int = 100,
     return figs
 
 
+def write_planner_arena(out_dir: Path, store: GridStore, cells: list[Cell], *,
+                        cases: int = 100, chunk: int = 25) -> Path:
+    """The stored grid as OMPL benchmark logs, one per task, and their Planner Arena
+    database (``elast_cli.arena``): each method and ablation a planner, every stored case
+    of every training seed a run."""
+    from elast_cli.arena import write_arena
+    tasks: dict[str, dict[str, tuple[dict, list[dict]]]] = {}
+    for c in cells:
+        rows, parts = store.cell_rows(c, cases, chunk)
+        if not rows:
+            continue
+        label = METHOD_TITLES.get(c.method, c.method).replace(" ", "_") + (
+            f"[{c.variant}]" if c.variant else "")
+        cfg, seeded = tasks.setdefault(c.task, {}).setdefault(
+            label, (parts[0].get("planner_cfg") or {}, []))
+        seeded.extend({**r, "_seed": c.seed} for r in rows)
+    return write_arena(out_dir, tasks, setup="elast report --planner-arena: one MPC episode "
+                       "a run (time: its planning time; solved: its success)")
+
+
 # --- the command -------------------------------------------------------------------
 FIGURE_INDEX = "report_figures.json"  # {caption: path relative to docs/}, beside the images
 
@@ -785,6 +805,10 @@ def cmd_report(args) -> None:
     out = write_results_md(Path(args.out), store, build_grid(), cases=args.cases,
                            chunk=args.chunk, command=command, figures=figs)
     print(f"wrote {out}")
+    if args.planner_arena:
+        db = write_planner_arena(Path(args.planner_arena), store, build_grid(),
+                                 cases=args.cases, chunk=args.chunk)
+        print(f"wrote {db} (open it in Planner Arena)")
     if summary.get("interrupted"):
         raise SystemExit(130)
 
@@ -814,4 +838,7 @@ def add_parser(sub) -> None:
     r.add_argument("--write-only", action="store_true",
                    help="only rewrite RESULTS.md from what is stored")
     r.add_argument("--dry-run", action="store_true", help="say what would run, run nothing")
+    r.add_argument("--planner-arena", metavar="DIR", default=None,
+                   help="also write the stored grid as OMPL benchmark logs and DIR/grid.db "
+                        "for Planner Arena, every method a planner")
     r.set_defaults(func=cmd_report)
