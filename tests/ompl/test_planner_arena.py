@@ -10,8 +10,8 @@ from elast_cli import report
 from elast_cli.report import Cell, GridStore, chunks_of
 
 
-def _rows(first, success):
-    return {"success_rate": sum(success) / len(success), "planner_cfg": {"n_iter": 7},
+def _rows(first, success, cfg):
+    return {"success_rate": sum(success) / len(success), "planner_cfg": cfg,
             "cases": [{"case": first + i, "seed": first + i, "success": s, "steps": 10 + i,
                        "end_reason": "success" if s else "n_max",
                        "planning_times": [0.1, 0.2], "n_approximate": int(not s),
@@ -26,7 +26,7 @@ def test_the_grid_opens_as_a_planner_arena_database(tmp_path, monkeypatch):
              Cell("Reach", "elast", "", 0), Cell("BlockS-hard", "elast", "no_rewire", 0)]
     for c in cells:
         ch = chunks_of(c, 2, 2)[0]
-        store.save(ch, _rows(0, [True, c.method != "gcbc"]))
+        store.save(ch, _rows(0, [True, c.method != "gcbc"], report.expected_planner_cfg(c)))
     db = report.write_planner_arena(tmp_path / "arena", store, cells, cases=2, chunk=2)
     assert json.loads((tmp_path / "arena" / "index.json").read_text())["db"] == "grid.db"
     con = sqlite3.connect(db)
@@ -41,6 +41,10 @@ def test_the_grid_opens_as_a_planner_arena_database(tmp_path, monkeypatch):
     assert seeds == {0, 1}
     times = [t for (t,) in con.execute("select time from runs")]
     assert all(abs(t - 0.3) < 1e-9 for t in times)
-    settings = con.execute("select settings from plannerConfigs").fetchone()[0]
-    assert "n_iter = 7" in settings
+    n_iter = report.expected_planner_cfg(cells[0])["n_iter"]
+    settings = {}
+    for p, st in con.execute("select name, settings from plannerConfigs"):
+        settings.setdefault(p, []).append(st)  # one row per task's settings
+    assert any(f"n_iter = {n_iter}" in st for st in settings["ELAST"])
+    assert "rewire = False" in settings["ELAST[no_rewire]"][0]
     con.close()
