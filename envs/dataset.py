@@ -209,9 +209,45 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+def _meta_sha(meta: dict[str, Any]) -> str:
+    body = {k: v for k, v in meta.items() if k != "meta_sha256"}
+    return _sha256(json.dumps(body, sort_keys=True).encode())
+
+
 def _write_meta(out: Path, meta: dict[str, Any]) -> None:
+    """meta.json, with the checksum of its own content (``meta_sha256``): an edited file is
+    refused on loading."""
     meta["updated"] = _now()
+    meta["meta_sha256"] = _meta_sha(meta)
     _atomic_write(out / META, (json.dumps(meta, indent=1) + "\n").encode())
+
+
+#: the keys load_dataset reads from meta.json
+META_KEYS = ("format", "format_version", "env_id", "complete", "shards", "n_shards", "horizon",
+             "state_layout", "action_low", "obs_shape", "episodes")
+
+
+def _read_meta(path: Path, keys: tuple[str, ...] = META_KEYS,
+               check_sha: bool = True) -> dict[str, Any]:
+    """A dataset's meta.json; a DatasetError naming the file when it is not JSON, not an
+    object, lacks a key or was edited after it was written."""
+    f = Path(path) / META
+    try:
+        meta = json.loads(f.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{f} is not valid JSON ({e}); the dataset's index is damaged: "
+                           "recollect it (elast collect ... --overwrite)") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{f} holds a JSON {type(meta).__name__}, not an object; recollect "
+                           "the dataset (elast collect ... --overwrite)")
+    missing = [k for k in keys if k not in meta]
+    if missing:
+        raise DatasetError(f"{f} lacks {', '.join(map(repr, missing))}; it is damaged or from "
+                           "another version: recollect the dataset")
+    if check_sha and "meta_sha256" in meta and meta["meta_sha256"] != _meta_sha(meta):
+        raise DatasetError(f"{f} was edited after collection (its checksum no longer "
+                           "matches); restore it or recollect the dataset")
+    return meta
 
 
 def _after_shard(out: Path, index: int) -> None:
@@ -379,7 +415,7 @@ def _prepare_dir(out: Path, plan: dict[str, Any],
             for n in names:
                 (out / n).unlink()
         elif (out / META).exists():
-            old = json.loads((out / META).read_text())
+            old = _read_meta(out, ("shards",))
             diff = [k for k in _IDENTITY if old.get(k) != plan.get(k)]
             if diff:
                 shown = ", ".join(f"{k}: {old.get(k)!r} there, {plan.get(k)!r} asked" for k in diff
@@ -455,7 +491,7 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
         raise DatasetError(f"{path} has no {META}: the collection was interrupted before its "
                            f"first shard, or this is not a dataset; "
                            f"{_resume_hint(None, path)}")
-    meta = json.loads((path / META).read_text())
+    meta = _read_meta(path, ("format", "format_version"), check_sha=False)
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{path} is format {meta.get('format')!r} version "
                            f"{meta.get('format_version')!r}; this code reads {FORMAT!r} "
@@ -463,6 +499,7 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
     if env_name is not None and resolve_env_id(env_name) != meta["env_id"]:
         raise DatasetError(f"{path} is a dataset of {meta['env_id']}, not of "
                            f"{resolve_env_id(env_name)}")
+    meta = _read_meta(path)
     if not meta.get("complete") or len(meta["shards"]) != meta["n_shards"]:
         raise DatasetError(f"{path} is incomplete ({len(meta['shards'])} of {meta['n_shards']} "
                            f"shards): the collection was interrupted; "

@@ -168,6 +168,10 @@ def test_missing_and_malformed_datasets_are_refused(tmp_path, blocks_dir):
     (out / "shard_00002.npz").write_bytes(blob)
     meta["shards"][2]["sha256"] = ds._sha256(blob)
     (out / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="meta.json was edited"):
+        envs.load_dataset(out)
+    meta["meta_sha256"] = ds._meta_sha(meta)  # as the collector writes it
+    (out / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match="states is float64 .* expected float32"):
         envs.load_dataset(out)
     (out / "shard_00001.npz").unlink()
@@ -183,3 +187,28 @@ def test_coverage_of_a_small_dataset(blocks_dir):
     assert 0.05 < cov.fraction < 1.0
     with pytest.raises(DatasetError, match="motion is defined for the Metaworld datasets"):
         ds.motion_summary(d)  # and coverage, conversely, only for the planar envs
+
+
+@pytest.mark.parametrize("damage,says", [
+    ("{not json", "meta.json is not valid JSON"),
+    ("[1]", "holds a JSON list, not an object"),
+    ("drop:horizon", "lacks 'horizon'"),
+    ("edit", "meta.json was edited"),
+])
+def test_a_damaged_meta_json_is_refused_by_name(tmp_path, blocks_dir, damage, says):
+    out = tmp_path / "bad"
+    out.mkdir()
+    for name, data in _files(blocks_dir).items():
+        (out / name).write_bytes(data)
+    meta = json.loads((blocks_dir / "meta.json").read_text())
+    if damage.startswith("drop:"):
+        del meta[damage[5:]]
+        text = json.dumps(meta)
+    elif damage == "edit":
+        meta["episodes"] += 1
+        text = json.dumps(meta)
+    else:
+        text = damage
+    (out / "meta.json").write_text(text)
+    with pytest.raises(DatasetError, match=says):
+        envs.load_dataset(out)
