@@ -111,3 +111,17 @@ def test_paths_figure(tmp_path, model, env, reference):
     with pytest.raises(ValueError, match="dimensions"):
         rf.paths_figure(tmp_path / "bad.png", env, model, cases,
                         reference=(reference[0][:, :3], reference[1]))
+
+
+def test_episodes_figure(tmp_path, model, env):
+    """The per-task figure of the new task rows: frames and the first plan's tree, for any
+    environment (images and latents only)."""
+    from elast_ompl import ElastCfg, MPCCfg, run_episode
+    rows = []
+    for seed, difficulty, n_max in ((0, "easy", 12), (1, "hard", 4)):
+        task = env.unwrapped.sample_task(np.random.default_rng(seed), difficulty)
+        cfg = MPCCfg(n_replan=2, n_max=n_max, planner=ElastCfg(n_iter=500), seed=seed)
+        ep = run_episode(env, model, task.goal_image, cfg, reset_options={"task": task})
+        rows.append((f"case {seed}", task, ep))
+    assert rows[0][2].observations and rows[0][2].plans[0].tree is not None
+    assert_picture(rf.episodes_figure(tmp_path / "episodes.png", rows, title="test"))
