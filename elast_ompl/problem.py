@@ -231,7 +231,14 @@ class LatentProblem:
             if res is None:  # the planner refused the query (invalid start, goal type)
                 return self._failed(status, elapsed)
             return res
-        return self._stock_result(status, elapsed, prop.n_calls - n0)
+        res = self._stock_result(status, elapsed, prop.n_calls - n0)
+        if time_limit is None and res.n_iter_done < budget and elapsed >= (limit or 0.0):
+            # the safety net bound: say so, a budgeted comparison must not hide it
+            note = (f"stopped by the {limit:g} s safety net after {res.n_iter_done} of "
+                    f"{budget} propagations")
+            log.warning("%s: %s", self.planner_name, note)
+            res = dataclasses.replace(res, message="; ".join(filter(None, [res.message, note])))
+        return res
 
     def _stock_result(self, status: ob.PlannerStatus, elapsed: float, n_prop: int) -> PlanResult:
         pd = ob.PlannerData(self.si)
