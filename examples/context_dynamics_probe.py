@@ -9,7 +9,8 @@ z, a[, context] -> z' - z of the bundle's size (4 x 64, 20000 Adam steps of 64) 
 four context inputs: none, the bundle's 16-d context-AE vector, the true obstacle
 parameters (8 rectangles x 5 numbers, in the layout's own order), and the context image's
 window around the block (``training.models.ContextGlimpse``, half width 8 px, its locator
-fitted here on the training layouts' images: what ``context_glimpse`` gives the heads). It prints the one-step
+fitted here on the training layouts' images: what ``context_glimpse`` gives the heads).
+It prints the one-step
 error over d_avg on free transitions (the block moved at least half as far as commanded)
 and on blocked ones, for the training layouts and for the held-out layouts.
 

@@ -19,7 +19,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
