@@ -4,7 +4,7 @@ its contacts; the 64x64 top-down image is rasterised in numpy (docs/ENVIRONMENTS
 
 - The arm: base at the centre of the ``[-2, 2]^2`` workspace, links of 1.0 and 0.8 (capsules
   of half-width 0.1, 3.2 px thick), revolute joints about z. q1 (base) is measured from +x,
-  q2 (elbow) relative to link 1, both counter-clockwise, limits ``|q1| <= pi``,
+  q2 (elbow) relative to link 1, both counter-clockwise, limits ``|q1| <= 0.85 pi``,
   ``|q2| <= 2.7`` (the base cannot wrap round; the elbow cannot fold onto link 1).
 - Action ``a`` in ``[-1, 1]^2``: joint velocities ``a * max_speed`` (1.5 rad/s) for one
   control step of 0.1 s, i.e. at most 0.15 rad per joint per step, simulated in 24 substeps.
@@ -58,6 +58,12 @@ class PlanarArmCfg:
     link_half_width: float = 0.1
     """Capsule radius of both links: 3.2 px thick. Thinner and the links become hard to see
     (and to encode) at 64 px; thicker and they hide the obstacles they pass."""
+    q1_limit: float = float(0.85 * np.pi)
+    """Base joint limit (|q1|, 153 degrees). Not pi: at q1 = +pi and -pi the arm points the
+    same way and the two images are identical, so a model that sees only images cannot know
+    that the base may not turn through there, and plans through the seam into the limit
+    (measured on validation cases: docs/MODELS.md, "PlanarArm"). With 0.85 pi the two limit
+    postures lie 54 degrees apart and no data transition crosses the gap between them."""
     q2_limit: float = 2.7
     """Elbow joint limit (|q2|). Near pi link 2 would lie on link 1 and the image would no
     longer tell the two configurations apart."""
@@ -209,7 +215,7 @@ class PlanarArmEnv(BlockEnv):
         ``clearance`` from every disc: (N,) bool, exact."""
         q = np.asarray(q, dtype=np.float64).reshape(-1, 2)
         cfg = self.cfg
-        inside = (np.abs(q[:, 0]) <= np.pi) & (np.abs(q[:, 1]) <= cfg.q2_limit)
+        inside = (np.abs(q[:, 0]) <= cfg.q1_limit) & (np.abs(q[:, 1]) <= cfg.q2_limit)
         gap = arm_clearance(q, discs, cfg.link_lengths, cfg.link_half_width)
         return inside & (gap >= clearance)
 
@@ -223,8 +229,8 @@ class PlanarArmEnv(BlockEnv):
         return bool(self._free_q(a + t * (b - a), scene.obstacles).all())
 
     def _position_box(self) -> tuple[Any, Any]:
-        q2 = self.cfg.q2_limit
-        return np.array([-np.pi, -q2]), np.array([np.pi, q2])
+        q1, q2 = self.cfg.q1_limit, self.cfg.q2_limit
+        return np.array([-q1, -q2]), np.array([q1, q2])
 
     def _make_grid(self, obstacles: np.ndarray) -> ConfigGrid:
         discs = np.asarray(obstacles, dtype=np.float64)
@@ -288,7 +294,7 @@ class PlanarArmEnv(BlockEnv):
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2, linkParentIndices=[0, 1],
             linkJointTypes=[p.JOINT_REVOLUTE] * 2, linkJointAxis=[[0, 0, 1]] * 2,
             physicsClientId=cid)
-        for link, limit in ((0, np.pi), (1, cfg.q2_limit)):
+        for link, limit in ((0, cfg.q1_limit), (1, cfg.q2_limit)):
             p.changeDynamics(self._block_id, link, lateralFriction=0.0, restitution=0.0,
                              linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                              jointLowerLimit=-limit, jointUpperLimit=limit, physicsClientId=cid)
@@ -301,7 +307,7 @@ class PlanarArmEnv(BlockEnv):
     def _velocity(self, pos: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Joint velocities that stop at the joint limits within this step (PyBullet's own
         limit would let a joint overshoot by a few milliradians)."""
-        hi = np.array([np.pi, self.cfg.q2_limit])
+        hi = np.array([self.cfg.q1_limit, self.cfg.q2_limit])
         dt = self.cfg.control_dt
         return np.clip(v, (-hi - pos) / dt, (hi - pos) / dt)
 

@@ -203,7 +203,8 @@ def test_planar_arm_folded_arm_passes_every_obstacle(made):
     rng = np.random.default_rng(14)
     for _ in range(5):
         ctx = u.sample_context(rng)
-        q = np.column_stack([rng.uniform(-np.pi, np.pi, 2000),
+        lim = u.cfg.q1_limit
+        q = np.column_stack([rng.uniform(-lim, lim, 2000),
                              rng.choice([-1, 1], 2000) * rng.uniform(2.0, 2.7, 2000)])
         assert u._free(q, u._scene_for(ctx)).all()
         assert u.config_grid(ctx).main_fraction >= u.MIN_MAIN_FRACTION
