@@ -176,11 +176,7 @@ ENV_TRAIN_OVERRIDES: dict[str, dict] = {
 
 #: Per-environment departures from the ``quick`` profile only (the ``paper`` profile's
 #: budgets are larger already). Each is measured in docs/MODELS.md.
-QUICK_OVERRIDES: dict[str, dict] = {
-    "elast/PlanarArm-v0": {"ensemble": {"iterations": 100_000},
-                           "density": {"iterations": 100_000},
-                           "policy": {"iterations": 100_000}},
-}
+QUICK_OVERRIDES: dict[str, dict] = {}
 
 
 def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",

@@ -38,3 +38,13 @@ def test_replace_validates_again():
     assert ElastCfg().replace(n_iter=10).n_iter == 10
     with pytest.raises(ValueError):
         ElastCfg().replace(p_uniform=0.9)
+
+
+def test_per_environment_overrides_reach_nested_configs():
+    pytest.importorskip("torch")
+    from training.config import apply_overrides, profile
+    cfg = profile("quick", env_id="elast/PlanarArm-v0", use_context=True)
+    assert cfg.encoder_context == "difference"
+    out = apply_overrides(cfg, {"policy": {"iterations": 7}, "seed": 3})
+    assert out.policy.iterations == 7 and out.policy.hidden == cfg.policy.hidden
+    assert out.seed == 3 and cfg.policy.iterations != 7
