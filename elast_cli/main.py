@@ -220,7 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)  # argparse's own refusals: usage, one line, status 2
     setup_logging(args.verbose)
-    old = signal.signal(signal.SIGTERM, _stop)
+    import threading
+    in_main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _stop) if in_main else None
     try:
         args.func(args)
     except UsageError as e:
@@ -248,7 +250,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if in_main:
+            signal.signal(signal.SIGTERM, old)
     return 0
 
 

@@ -264,6 +264,9 @@ class CaseLog:
             head = json.loads(lines[0]) if lines else None
         except ValueError:
             head = None
+        if not isinstance(head, dict) or "settings" not in head:
+            self.path.unlink()  # the header never made it to disk whole: nothing was kept
+            return {}
         if head != {"settings": self.settings}:
             raise UsageError(f"{self.path} holds the finished cases of an evaluation with other "
                              "settings (model, planner, seed, budget or cases); rerun that "
@@ -278,9 +281,18 @@ class CaseLog:
         return done
 
     def start(self) -> None:
+        """Write the header (atomically) if there is no log; else cut off a last line that
+        an interruption left unfinished, so the next case starts on a line of its own."""
         if not self.path.exists():
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._append({"settings": self.settings})
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            tmp.write_text(json.dumps({"settings": self.settings}, default=float) + "\n")
+            os.replace(tmp, self.path)
+            return
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            with open(self.path, "r+b") as fh:
+                fh.truncate(data.rfind(b"\n") + 1)
 
     def add(self, row: CaseResult) -> None:
         self._append(dataclasses.asdict(row))
@@ -402,8 +414,11 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
     log_ = None
     if keep_cases and args.json:
         model_path = Path(args.model) if args.model else default_model_path(env_id)
+        baseline_sha = (_bundle_sha(model_path / "baselines" / planner)
+                        if planner in ("gcbc", "visual_gcbc") else None)
         settings = {"env_id": env_id, "planner": planner, "model": str(model_path),
-                    "model_sha256": _bundle_sha(model_path), "difficulty": args.difficulty,
+                    "model_sha256": _bundle_sha(model_path), "baseline_sha256": baseline_sha,
+                    "difficulty": args.difficulty,
                     "seed": args.seed, "first_case": args.first_case, "cases": args.cases,
                     "ablation": args.ablation, "n_iter": args.n_iter,
                     "time_limit": args.time_limit, "feedback": args.feedback,

@@ -314,13 +314,17 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
                           edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=0.0,
                           n_nodes=1, n_iter_done=0, planner=planner.lower(), trivial=True,
                           message="start equals goal: trivial plan with no actions")
-    z_start, notes = _into_bounds(model, z_start, z_goal, cfg)
-    with build_problem(model, z_start, z_goal, cfg, planner=planner) as prob:
+    z_inside, notes = _into_bounds(model, z_start, z_goal, cfg)
+    with build_problem(model, z_inside, z_goal, cfg, planner=planner) as prob:
         res = prob.solve(time_limit=time_limit, iteration_budget=iteration_budget)
     if notes:
         msg = "; ".join(notes + ([res.message] if res.message else []))
         log.warning("%s", msg)
-        status = PlanStatus.APPROXIMATE if res.status is PlanStatus.EXACT else res.status
+        # a plan from a moved start is no exact plan from the real one; a goal outside the
+        # bounds is reached exactly only if a node came within the goal radius of it
+        moved = not np.array_equal(z_inside, z_start)
+        status = (PlanStatus.APPROXIMATE if moved and res.status is PlanStatus.EXACT
+                  else res.status)
         res = dataclasses.replace(res, status=status, message=msg)
     return res
 
@@ -328,9 +332,9 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
 def _into_bounds(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
                  cfg: ElastCfg) -> tuple[np.ndarray, list[str]]:
     """A start latent outside the model's latent bounds (the data's range plus a margin:
-    an image unlike the training data) is moved onto them; a goal outside them stays where
-    it is, and no tree reaches it. Either way the plan can only be approximate: the notes
-    say why, in units of r_neigh."""
+    an image unlike the training data) is moved onto them, and the plan is then approximate;
+    a goal outside them stays where it is (the tree, inside, reaches it only if it lies
+    within the goal radius of the bounds). The notes say so, in units of r_neigh."""
     cal = Calibration.from_any(model.calibration)
     lo, hi = np.asarray(cal.z_low, np.float32), np.asarray(cal.z_high, np.float32)
     r = cfg.r_neigh_scale * float(cal.d_avg)
@@ -341,8 +345,8 @@ def _into_bounds(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
             notes.append(f"the {name} latent lies {out:.3g} ({out / r:.2g} r_neigh) outside "
                          "the model's latent bounds: its image is unlike the training data"
                          + ("; planning from the nearest latent inside them"
-                            if name == "start" else "; no plan can reach it, the plan is "
-                            "approximate"))
+                            if name == "start" else "; only a node within the goal radius "
+                            "of it counts as reaching it"))
     return np.clip(z_start, lo, hi).astype(np.float32), notes
 
 

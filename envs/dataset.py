@@ -496,10 +496,10 @@ def load_dataset(path: str | os.PathLike, env_name: str | None = None,
         raise DatasetError(f"{path} is format {meta.get('format')!r} version "
                            f"{meta.get('format_version')!r}; this code reads {FORMAT!r} "
                            f"version {FORMAT_VERSION}")
+    meta = _read_meta(path)  # every key, and the checksum, before anything is trusted
     if env_name is not None and resolve_env_id(env_name) != meta["env_id"]:
         raise DatasetError(f"{path} is a dataset of {meta['env_id']}, not of "
                            f"{resolve_env_id(env_name)}")
-    meta = _read_meta(path)
     if not meta.get("complete") or len(meta["shards"]) != meta["n_shards"]:
         raise DatasetError(f"{path} is incomplete ({len(meta['shards'])} of {meta['n_shards']} "
                            f"shards): the collection was interrupted; "

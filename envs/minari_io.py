@@ -93,9 +93,11 @@ def load_minari(dataset_id: str) -> Dataset:
                            f"{sorted(minari.list_local_datasets())}")
     md = minari.load_dataset(dataset_id)
     try:
-        meta = json.loads(md.storage.metadata.get("description") or "{}").get("elast_meta", {})
+        described = json.loads(md.storage.metadata.get("description") or "{}")
     except ValueError:
-        meta = {}
+        described = {}
+    meta = described.get("elast_meta", {}) if isinstance(described, dict) else {}
+    meta = meta if isinstance(meta, dict) else {}
     eps = list(md.iterate_episodes())
     if not eps:
         raise DatasetError(f"the Minari dataset {dataset_id!r} holds no episode")
@@ -112,6 +114,9 @@ def load_minari(dataset_id: str) -> Dataset:
                                   np.float32) for e in eps])
     ci = cimg = cparams = None
     if "context_index" in eps[0].infos:
+        if any("context_image" not in e.infos or "context_index" not in e.infos for e in eps):
+            raise DatasetError(f"{dataset_id!r}: episodes with a context_index need their "
+                               "context_image in infos (as export_minari writes them)")
         ci = np.array([int(e.infos["context_index"][0]) for e in eps], np.int64)
         n_ctx = int(ci.max()) + 1
         cimg = np.zeros((n_ctx, 64, 64, 3), np.uint8)
@@ -121,7 +126,15 @@ def load_minari(dataset_id: str) -> Dataset:
     env_id = meta.get("env_id") or getattr(md.spec.env_spec, "id", None)
     if not env_id:
         raise DatasetError(f"{dataset_id!r} names no environment (no elast meta, no env_spec)")
-    meta = {**meta, "env_id": env_id, "source": f"minari:{dataset_id}"}
+    # the dataset's identity for training's resume and reuse checks: the exported elast
+    # meta (seed, shards' checksums) when it is there, and always the Minari id and a
+    # checksum of the actions, so two Minari datasets of one environment never look alike
+    import hashlib
+    meta = {**meta, "env_id": env_id, "source": f"minari:{dataset_id}",
+            "seed": meta.get("seed", f"minari:{dataset_id}"), "n_episodes": int(len(eps)),
+            "horizon": int(actions.shape[1]),
+            "shards": meta.get("shards") or [{"file": f"minari:{dataset_id}", "sha256":
+                                              hashlib.sha256(actions.tobytes()).hexdigest()}]}
     meta.pop("context_params", None)
     return Dataset(env_id=env_id, obs=obs, actions=actions, states=states, context_index=ci,
                    context_images=cimg, context_params=cparams, meta=meta)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import time
 from pathlib import Path
@@ -42,6 +43,8 @@ from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedL
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
            "runtime_from_modules", "read_json_object", "seal_config", "check_sealed",
            "load_shipped", "SHIPPED_MODELS_DIR"]
+
+log = logging.getLogger(__name__)
 
 BUNDLE_FORMAT = "elast-bundle/1"
 #: the bundles shipped with the repository, models/<ShortName>/ (override: ELAST_MODELS);
@@ -165,6 +168,9 @@ def check_sealed(directory: Path, conf: dict, what: str) -> None:
     checksum is checked (by the caller)."""
     directory = Path(directory)
     if "config_sha256" not in conf:
+        log.warning("%s/config.json carries no checksums (written before they existed, or "
+                    "the key was removed): its files are not checked; retrain to seal it",
+                    directory)
         return
     body = {k: v for k, v in conf.items() if k != "config_sha256"}
     if _canonical_sha(body) != conf["config_sha256"]:

@@ -8,7 +8,6 @@ incomplete and refuses to load.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -23,6 +22,8 @@ from training.bundle import (
     BundleError,
     _sha256,
     build_modules,
+    check_sealed,
+    read_json_object,
     runtime_from_modules,
     write_bundle,
 )
@@ -305,12 +306,13 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
         saved = torch.load(copy, weights_only=True)
         _same_representation(src, saved["representation"], cfg)
         return {**saved, "src": src}
-    conf = json.loads(conf_path.read_text())
+    conf = read_json_object(conf_path, "model bundle", ("train_cfg", "env_id", "weights_sha256"))
+    check_sealed(src, conf, "model bundle")
     theirs = TrainCfg.from_dict(conf["train_cfg"]).to_dict()
     representation = {k: theirs.get(k) for k in REPRESENTATION_FIELDS}
     _same_representation(src, representation, cfg)
     fp_path = src / "fingerprint.json"
-    fp = json.loads(fp_path.read_text()) if fp_path.exists() else {}
+    fp = read_json_object(fp_path, "model bundle") if fp_path.exists() else {}
     if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
         raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
                           f"({conf['env_id']}); pass a bundle of this dataset")

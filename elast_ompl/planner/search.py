@@ -202,10 +202,9 @@ class ElastSearch:
         exp = self.checker.propagate(self.tree.states.take(parents, 0), actions)
         ok = exp.valid
         if np.count_nonzero(ok) < ok.size:
-            counts = np.bincount(exp.reason, minlength=5).tolist()
+            counts = np.bincount(exp.reason, minlength=4).tolist()
             self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
             self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
-            self.n_rejected[REJECT_INVALID] += counts[REJECT_INVALID]
         return exp.z_next, ok
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
@@ -237,12 +236,18 @@ class ElastSearch:
         inserted."""
         if cand.size == 0:
             return cand, near
-        ok = self.checker.density_ok(self.tree.states.take(parents.take(cand), 0),
-                                     z_new.take(cand, 0))
+        z_from, z_to = self.tree.states.take(parents.take(cand), 0), z_new.take(cand, 0)
+        ok = self.checker.density_ok(z_from, z_to)
         n_bad = cand.size - np.count_nonzero(ok)
+        self.n_rejected[REJECT_DENSITY] += n_bad
+        if self.checker.validity is not None:  # the user's checks, on what is left
+            live = np.flatnonzero(ok)
+            user = self.checker.user_ok(z_from[live], z_to[live])
+            ok[live[~user]] = False
+            self.n_rejected[REJECT_INVALID] += int(np.count_nonzero(~user))
+            n_bad = cand.size - np.count_nonzero(ok)
         if n_bad == 0:
             return cand, near
-        self.n_rejected[REJECT_DENSITY] += n_bad
         return _keep_rows(cand, near, ok)
 
     def discard_within_batch(self, z_new: np.ndarray, cand: np.ndarray,

@@ -142,11 +142,6 @@ class TransitionChecker:
         reason = np.where(ok, OK, REJECT_BOUNDS).astype(np.int8)
         if self.use_variance:
             reason[ok & (var > self.variance_thr)] = REJECT_VARIANCE
-        if self.validity is not None:
-            live = np.flatnonzero(reason == OK)
-            if live.size:
-                bad = ~np.asarray(self.validity.motions_ok(z[live], z_next[live]), bool)
-                reason[live[bad]] = REJECT_INVALID
         return Expansion(z_next=z_next, reason=reason)
 
     def density_ok(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
@@ -155,11 +150,22 @@ class TransitionChecker:
             return np.ones(z.shape[0], bool)
         return self.log_density(z, z_next) >= self.density_thr
 
+    def user_ok(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        """(K,) bool: the user's validity checks pass (all True without them). The planner
+        runs them last, on the candidates every other test kept: each is a call into the
+        user's Python checker."""
+        if self.validity is None or z.shape[0] == 0:
+            return np.ones(z.shape[0], bool)
+        return np.asarray(self.validity.motions_ok(z, z_next), bool)
+
     def expand(self, z: np.ndarray, a: np.ndarray) -> Expansion:
-        """``propagate`` and then ``density_ok`` on the survivors: every test at once."""
+        """``propagate``, then ``density_ok`` and ``user_ok`` on the survivors: every test
+        at once."""
         exp = self.propagate(z, a)
         live = np.flatnonzero(exp.reason == OK)
         exp.reason[live[~self.density_ok(z[live], exp.z_next[live])]] = REJECT_DENSITY
+        live = np.flatnonzero(exp.reason == OK)
+        exp.reason[live[~self.user_ok(z[live], exp.z_next[live])]] = REJECT_INVALID
         return exp
 
     def check_edges(self, z_from: np.ndarray, z_to: np.ndarray,
