@@ -495,6 +495,12 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "BlockParam8's models also read the context image's window around the block "
         "(`context_glimpse`, docs/MODELS.md \"BlockParam8\").",
         "",
+        "Every default chosen by looking at outcomes (budgets, tolerances, feedback, training "
+        "overrides) was chosen, or checked again, on validation cases (case seeds 1000 and "
+        "above), never on these test cases: docs/PLANNER.md, \"Defaults checked on "
+        "validation cases\". The arm, Metaworld and cable rows use the same protocol; a cell "
+        "marked not run has no stored result yet.",
+        "",
     ]
 
     def table(title: str, names: list[tuple[str, str]], fmt, cols=None) -> None:
