@@ -3,10 +3,15 @@ wall, and a fixed numpy seed per test."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from elast_ompl.testing import FakeLatentModel
+# offscreen MuJoCo for every tier, whichever test imports it first (make test sets it too)
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from elast_ompl.testing import FakeLatentModel  # noqa: E402
 
 START, GOAL = (-0.6, -0.6), (0.6, -0.6)  # on either side of the fake's wall at x = 0
 
