@@ -193,7 +193,9 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     # repeats the push into it. The fixed-scene tasks keep the paper's loop.
     "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50, feedback=True),
     "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100, feedback=True),
-    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75),
+    # PlanarArm: execution feedback on, like the other tasks whose obstacles change every
+    # episode; chosen on validation cases (docs/PLANNER.md: 9 of 20 with it, 1 without)
+    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75, feedback=True),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
     "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),
     "Drawer": EnvDefaults(n_iter=10000, n_replan=50, n_max=75),
