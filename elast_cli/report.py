@@ -682,7 +682,7 @@ def make_report_figures(store: GridStore, img_dir: Path, *, cases: int = 100,
             continue
         args = build_parser().parse_args(Chunk(cell, 0, 1).command.split()[1:])
         eps = replay_cases(args, [c for _, c in picked], keep_observations=True)
-        rows = [(f"case {c}, {tag}", task, ep) for (tag, c), (task, ep) in zip(picked, eps)]
+        rows = [(f"case {c}", task, ep) for (_, c), (task, ep) in zip(picked, eps)]
         p = rf.episodes_figure(img_dir / f"episodes_{task_name}.png", rows,
                                title=f"ELAST on {task_name}, seed-0 model")
         figs[f"ELAST episodes on {task_name}: frames and the first plan's tree"] = rel(p)

@@ -393,12 +393,12 @@ def episodes_figure(path: str | Path, cases: Sequence[tuple[str, object, object]
                 label="executed")
         ax.scatter(*path_xy[0], **{**START_STYLE, "s": 25})
         ax.scatter(*path_xy[-1], **{**END_STYLE, "s": 60})
-        what = f"tree of {tree.n_nodes} nodes" if tree is not None else "path"
-        ax.set_title(f"first plan ({plan.status.value}), {what}, Isomap", fontsize=7)
+        what = f", {tree.n_nodes} nodes" if tree is not None else ""
+        ax.set_title(f"first plan, {plan.status.value}{what} (Isomap)", fontsize=7)
         ax.legend(fontsize=5.5, loc="best", frameon=False)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout(rect=(0.06, 0, 1, 0.95 if title else 1))
+    fig.tight_layout(rect=(0.08, 0, 1, 0.95 if title else 1))
     return save_figure(fig, path, dpi=100)
 
 
