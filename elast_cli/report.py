@@ -485,12 +485,13 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "records its host), one thread per task; on a shared machine they carry its load, so "
         "compare them within a table rather than with other runs.",
         "",
-        "BlockParam and BlockParam8, whose obstacles change from episode to episode, run "
+        "BlockParam, BlockParam8 and PlanarArm, whose obstacles change from episode to "
+        "episode, run "
         "with the MPC loop's execution feedback on, their default (`--feedback`, "
         "docs/PLANNER.md): for every method that plans on the model (ELAST, CEM, "
         "collocation, the stock planners) a step that fell far short of the prediction "
         "blocks that transition for the rest of the episode; the goal-conditioned policies "
-        "have no model to correct. BlockS and BlockAsym run the paper's loop (feedback off); "
+        "have no model to correct. The other tasks run the paper's loop (feedback off); "
         "BlockParam's paper's-loop cells are kept in results/paper_loop (docs/BASELINES.md). "
         "BlockParam8's models also read the context image's window around the block "
         "(`context_glimpse`, docs/MODELS.md \"BlockParam8\").",
