@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
-           "write_json", "setup_logging", "UsageError", "CommandError", "count",
+           "write_json", "bundle_sha", "setup_logging", "UsageError", "CommandError", "count",
            "non_negative", "seconds", "check_out_dir", "check_out_file", "check_difficulty"]
 
 #: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS);
@@ -152,6 +152,14 @@ def load_model(env_id: str, model: str | None):
         return load_bundle(path, env_id=env_id)
     except BundleError as e:
         raise CommandError(str(e)) from None
+
+
+def bundle_sha(path: str | Path) -> str | None:
+    """The ``weights_sha256`` of a bundle's (or baseline's) config.json; None if unreadable."""
+    try:
+        return json.loads((Path(path) / "config.json").read_text())["weights_sha256"]
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
 
 
 def write_json(path: str | Path, obj) -> None:

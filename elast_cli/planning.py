@@ -16,6 +16,7 @@ import numpy as np
 from elast_cli.common import (
     CommandError,
     UsageError,
+    bundle_sha,
     check_difficulty,
     check_out_dir,
     check_out_file,
@@ -414,10 +415,10 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
     log_ = None
     if keep_cases and args.json:
         model_path = Path(args.model) if args.model else default_model_path(env_id)
-        baseline_sha = (_bundle_sha(model_path / "baselines" / planner)
+        baseline_sha = (bundle_sha(model_path / "baselines" / planner)
                         if planner in ("gcbc", "visual_gcbc") else None)
         settings = {"env_id": env_id, "planner": planner, "model": str(model_path),
-                    "model_sha256": _bundle_sha(model_path), "baseline_sha256": baseline_sha,
+                    "model_sha256": bundle_sha(model_path), "baseline_sha256": baseline_sha,
                     "difficulty": args.difficulty,
                     "seed": args.seed, "first_case": args.first_case, "cases": args.cases,
                     "ablation": args.ablation, "n_iter": args.n_iter,
@@ -459,13 +460,6 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
         return out
     finally:
         env.close()
-
-
-def _bundle_sha(path: Path) -> str | None:
-    try:
-        return json.loads((Path(path) / "config.json").read_text())["weights_sha256"]
-    except (OSError, KeyError, ValueError):
-        return None
 
 
 def cmd_evaluate(args) -> None:

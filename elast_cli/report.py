@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from elast_cli.common import MODELS_DIR, write_json
+from elast_cli.common import MODELS_DIR, bundle_sha, write_json
 
 __all__ = ["Cell", "Chunk", "build_grid", "GridStore", "run_grid", "write_results_md",
            "add_parser", "TASKS", "MAIN_METHODS"]
@@ -198,13 +198,6 @@ def build_grid(tasks=None, methods=None, seeds=SEEDS, sweeps: bool = True) -> li
 
 
 # --- the store ---------------------------------------------------------------------
-def bundle_sha(path: Path) -> str | None:
-    try:
-        return json.loads((Path(path) / "config.json").read_text())["weights_sha256"]
-    except (OSError, KeyError, ValueError):
-        return None
-
-
 class GridStore:
     """Finished chunks under ``root``; a chunk is valid while its model's checksum holds."""
 
