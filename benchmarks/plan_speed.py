@@ -26,6 +26,10 @@ Sections:
 5. Growth of the median query time from 5k to 50k iterations.
 6. Quality: exact-solution fraction and mean path cost of 20 hard queries (tasks
    ``default_rng(i)``, planner seed i, i = 0..19) at n_iter = 10000.
+7. Learned action proposals (``ElastCfg.action_sampler``; needs the bundle's
+   ``proposal/``): the per-expansion cost of ``learned`` against ``uniform`` at 5k
+   (median query time / n_iter, the two interleaved over the same planner seeds), and the
+   proposal's own cost per batch of 64 draws against the floor's predict + log_density.
 
 The last line with ``--json`` is one JSON object (``query_s_5k``, ``ratio_to_floor_5k``,
 ``expansion_ratio_vs_stock_min``, ``growth_5k_to_50k``, ...). ``--quick``: fewer repeats and a
@@ -203,6 +207,45 @@ def tree_hash(res) -> str:
     return h.hexdigest()[:16]
 
 
+def proposal_cost(model, zs, zg, reps: int, floor: Floor) -> dict:
+    """Section 7: learned against uniform expansion actions at n_iter = 5000."""
+    from elast_ompl.planner.actions import ProposalControls
+    n = 5000
+    t_uni, t_learn, nodes = [], [], []
+    for s in range(reps):
+        for sampler, ts in (("uniform", t_uni), ("learned", t_learn)):
+            cfg = ElastCfg(n_iter=n, seed=s, action_sampler=sampler)
+            t0 = time.perf_counter()
+            res = elast_ompl.plan(model, zs, zg, cfg)
+            ts.append(time.perf_counter() - t0)
+            if sampler == "learned":
+                nodes.append(res.n_nodes)
+    controls = ProposalControls.for_cfg(model, ElastCfg(action_sampler="learned"), zg)
+    rng = np.random.default_rng(0)
+    z, noise = floor.z[0], rng.random((floor.batch, controls.dim))
+    k = 2000
+    t0 = time.perf_counter()
+    for _ in range(k):
+        controls.actions(z, noise)
+    draw = (time.perf_counter() - t0) / k
+    nb = math.ceil(5000 / floor.batch)
+    fl = float(np.median([floor.run(5000) for _ in range(5)])) / nb
+    return {"n_iter": n, "reps": reps, "uniform_per_expansion_us": 1e6 * np.median(t_uni) / n,
+            "learned_per_expansion_us": 1e6 * np.median(t_learn) / n,
+            "learned_over_uniform": float(np.median(t_learn) / np.median(t_uni)),
+            "learned_nodes_median": float(np.median(nodes)),
+            "draw_b64_us": 1e6 * draw, "floor_b64_us": 1e6 * fl,
+            "draw_over_floor": draw / fl}
+
+
+def print_proposal(pr: dict) -> None:
+    print(f"\nLearned action proposals at n_iter {pr['n_iter']} ({pr['reps']} seeds, "
+          f"interleaved): {pr['uniform_per_expansion_us']:.2f} us per expansion uniform, "
+          f"{pr['learned_per_expansion_us']:.2f} us learned: {pr['learned_over_uniform']:.2f}x; "
+          f"64 proposal draws {pr['draw_b64_us']:.0f} us against {pr['floor_b64_us']:.0f} us "
+          f"for the floor's predict + log_density ({pr['draw_over_floor']:.2f}x)")
+
+
 def quality(model, u, n_queries: int, n_iter: int) -> tuple[dict, list]:
     rows = []
     for i in range(n_queries):
@@ -228,6 +271,8 @@ def main() -> None:
     ap.add_argument("--quality-dump", help="write the per-query quality rows to this file")
     ap.add_argument("--no-quality", action="store_true", help="skip the quality section")
     ap.add_argument("--no-stock", action="store_true", help="skip the OMPL section")
+    ap.add_argument("--proposal-only", action="store_true",
+                    help="only the learned-proposal section")
     ap.add_argument("--quality-only", action="store_true",
                     help="only the quality section (compare two versions of the planner)")
     args = ap.parse_args()
@@ -259,6 +304,17 @@ def main() -> None:
     warm = elast_ompl.plan(model, zs, zg, ElastCfg(n_iter=5000, seed=123))  # warm-up
     floor = Floor(model, warm.tree.states, batch, math.ceil(max(reps) / batch))
     floor.run(5000)
+    has_proposal = getattr(model, "action_proposal", None) is not None
+    if args.proposal_only:
+        if not has_proposal:
+            sys.exit(f"error: {MODEL_DIR} has no action proposal (elast train-proposal)")
+        pr = proposal_cost(model, zs, zg, 5 if args.quick else 20, floor)
+        print_proposal(pr)
+        print(f"Target: learned_over_uniform_le_1.5 "
+              f"{'met' if pr['learned_over_uniform'] <= 1.5 else 'NOT met'}")
+        if args.json:
+            print(json.dumps({"proposal": pr}, default=float))
+        return
 
     out: dict = {"device": f"{cpu_name()}, {os.cpu_count()} cores, 1 thread",
                  "python": platform.python_version(), "numpy": np.__version__,
@@ -333,11 +389,18 @@ def main() -> None:
             with open(args.quality_dump, "w") as fh:
                 json.dump({"summary": summ, "rows": rows}, fh, indent=1)
 
+    if has_proposal:
+        pr = proposal_cost(model, zs, zg, 5 if args.quick else 20, floor)
+        out["proposal"] = pr
+        print_proposal(pr)
+
     targets = {"query_5k_le_0.05s": out["query_s_5k"] <= 0.05,
                "ratio_to_floor_5k_le_5": out["ratio_to_floor_5k"] <= 5.0,
                "growth_5k_to_50k_le_15": out["growth_5k_to_50k"] <= 15.0}
     if "expansion_ratio_vs_stock_min" in out:
         targets["expansions_ge_5x_fastest_stock"] = out["expansion_ratio_vs_stock_min"] >= 5.0
+    if "proposal" in out:
+        targets["learned_over_uniform_le_1.5"] = out["proposal"]["learned_over_uniform"] <= 1.5
     out["targets"] = targets
     print("\nTargets: " + ", ".join(f"{k} {'met' if v else 'NOT met'}"
                                     for k, v in targets.items()))

@@ -78,6 +78,18 @@ def seconds(text: str) -> float:
     return v
 
 
+def unit_interval(text: str) -> float:
+    """An argparse type: a number in [0, 1] (a fraction)."""
+    import argparse
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {text}")
+    return v
+
+
 def check_out_dir(path: str | Path, flag: str) -> Path:
     """A directory to write into: refused if it is an existing file or cannot be made
     (checked before any work, so nothing finished is lost at the end)."""
@@ -138,8 +150,10 @@ def default_model_path(env_id: str) -> Path:
     return MODELS_DIR / short_name(env_id)
 
 
-def load_model(env_id: str, model: str | None):
-    """Load ``model`` (a bundle directory) or the shipped default for ``env_id``."""
+def load_model(env_id: str, model: str | None, action_sampler: str | None = None):
+    """Load ``model`` (a bundle directory) or the shipped default for ``env_id``; with a
+    learned ``action_sampler``, refuse a model without its action proposal now, before
+    any episode runs."""
     from training import BundleError, load_bundle
     path = Path(model) if model else default_model_path(env_id)
     if model is None and not (path / "config.json").exists():
@@ -149,9 +163,16 @@ def load_model(env_id: str, model: str | None):
             f"elast train {short_name(env_id)} --data data/{short_name(env_id)} "
             f"--out models/{short_name(env_id)}")
     try:
-        return load_bundle(path, env_id=env_id)
+        loaded = load_bundle(path, env_id=env_id)
     except BundleError as e:
         raise CommandError(str(e)) from None
+    if action_sampler not in (None, "uniform"):
+        from elast_ompl.planner.actions import proposal_of
+        try:
+            proposal_of(loaded, action_sampler)
+        except ValueError as e:
+            raise CommandError(f"--action-sampler {action_sampler}: {path}: {e}") from None
+    return loaded
 
 
 def bundle_sha(path: str | Path) -> str | None:

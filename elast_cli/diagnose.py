@@ -1,6 +1,10 @@
 """`elast diagnose`: measured quality of a trained model on fresh held-out trajectories.
 
-Every figure is computed from data the model never saw (a new collection seed).
+Every figure is computed from data the model never saw (a new collection seed). The true
+distance the latent figures are ranked against is the environment's geodesic where it has
+one (``geodesic_distances``: the block tasks and the arms) and its state distance otherwise
+(``state_distances``: Metaworld's hand and object positions, the cable's segment centres);
+the wall-shortcut figures need a geodesic and are NaN without one.
 """
 
 from __future__ import annotations
@@ -47,6 +51,8 @@ class DiagnoseResult:
     near_pairs: int
     d_avg: float
     r_neigh: float
+    #: what the latent distances are ranked against: "geodesic" or "state"
+    true_distance: str = "geodesic"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -85,7 +91,14 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     thr = cal.log_density_thresholds[int(tau_t)]
     z_all = _latents_per_context(model, ds)
     n, t1, d = z_all.shape
-    pos_all = ds.states[..., :2]
+    u = env.unwrapped
+    geodesic = hasattr(u, "geodesic_distances")
+    if not geodesic and not hasattr(u, "state_distances"):
+        raise ValueError(f"{type(u).__name__} has neither geodesic_distances nor "
+                         "state_distances: nothing to rank latent distances against")
+    # the points true distances are measured between: the block's (or joint) position
+    # where there is a geodesic, the whole true state otherwise
+    pos_all = ds.states[..., :2] if geodesic else ds.states
 
     # one context (or the only one) for the per-model calls below
     if ds.context_index is not None:
@@ -95,6 +108,11 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         ctx0 = ds.context_params[c0]
     else:
         eps, m0, ctx0 = np.arange(n), model, None
+    def true_d(P, Q):
+        if geodesic:
+            return u.geodesic_distances(P, Q, context=ctx0)
+        return u.state_distances(P, Q)
+
     z_e, pos_e, a_e = z_all[eps], pos_all[eps], ds.actions[eps]
     z, zn = z_e[:, :-1].reshape(-1, d), z_e[:, 1:].reshape(-1, d)
     a = a_e.reshape(-1, a_e.shape[-1])
@@ -126,8 +144,13 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
                               np.r_[logd_true, logd_rand]))
     false_rej = float((logd_true < thr).mean())
 
-    zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, 2)
-    lat_sp = latent_position_spearman(zf, pf, n_pairs, rng)
+    zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, pos_e.shape[-1])
+    if geodesic:
+        lat_sp = latent_position_spearman(zf, pf, n_pairs, rng)
+    else:  # no position apart from the state: latent against the state distance
+        i, j = rng.integers(0, len(zf), (2, n_pairs))
+        lat_sp = float(spearmanr(np.linalg.norm(zf[i] - zf[j], axis=1),
+                                 true_d(pf[i], pf[j])).statistic)
 
     # graph of accepted short latent edges vs true geodesic
     sel = rng.choice(len(zf), min(n_graph, len(zf)), replace=False)
@@ -143,21 +166,26 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     tgt = rng.integers(0, len(zg), (len(src), 40))
     lg = sp[np.arange(len(src))[:, None], tgt].ravel()
     P, Q = pg[np.repeat(src, 40)], pg[tgt.ravel()]
-    geo = env.unwrapped.geodesic_distances(P, Q, context=ctx0)
+    geo = true_d(P, Q)
     fin = np.isfinite(lg) & np.isfinite(geo)
     graph_sp = float(spearmanr(lg[fin], geo[fin]).statistic) if fin.sum() > 10 else float("nan")
 
-    wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
-        m0, env, zf, pf, ctx0, cal.r_neigh, thr, rng)
-    wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
-        m0, env, zf, pf, ctx0, 3 * cal.r_neigh, thr, rng)
-
-    # latent distance against the true geodesic (for reference beside the position figure)
-    gi, gj = rng.integers(0, len(pf), (2, 3000))
-    geo_pairs = env.unwrapped.geodesic_distances(pf[gi], pf[gj], context=ctx0)
-    okg = np.isfinite(geo_pairs)
-    lat_geo = float(spearmanr(np.linalg.norm(zf[gi] - zf[gj], axis=1)[okg],
-                              geo_pairs[okg]).statistic)
+    if geodesic:
+        wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
+            m0, env, zf, pf, ctx0, cal.r_neigh, thr, rng)
+        wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
+            m0, env, zf, pf, ctx0, 3 * cal.r_neigh, thr, rng)
+        # latent distance against the true geodesic (for reference beside the position one)
+        gi, gj = rng.integers(0, len(pf), (2, 3000))
+        geo_pairs = true_d(pf[gi], pf[gj])
+        okg = np.isfinite(geo_pairs)
+        lat_geo = float(spearmanr(np.linalg.norm(zf[gi] - zf[gj], axis=1)[okg],
+                                  geo_pairs[okg]).statistic)
+    else:
+        nan = float("nan")
+        wall_rej, n_wall, same_rej, n_same, n_near = nan, 0, nan, 0, 0
+        wall_rej3, n_wall3, same_rej3, n_same3 = nan, 0, nan, 0
+        lat_geo = lat_sp
 
     return DiagnoseResult(
         env_id=getattr(model, "env_id", ""), encoder_kind=getattr(model, "encoder_kind", ""),
@@ -169,7 +197,8 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         same_side_pairs=n_same, wall_shortcut_rejection_3r=wall_rej3,
         wall_shortcut_pairs_3r=n_wall3, same_side_rejection_3r=same_rej3,
         same_side_pairs_3r=n_same3, latent_geodesic_spearman=lat_geo,
-        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh))
+        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh),
+        true_distance="geodesic" if geodesic else "state")
 
 
 def latent_position_spearman(z: np.ndarray, pos: np.ndarray, n_pairs: int,

@@ -11,6 +11,7 @@ import json
 import signal
 import sys
 import time
+from pathlib import Path
 
 from elast_cli.common import (
     CommandError,
@@ -71,6 +72,17 @@ def cmd_train(args) -> None:
     data = as_training_data(ds)
     cfg = profile(args.profile, seed=args.seed, encoder_kind=args.encoder,
                   use_context=data.has_context, env_id=env_id)
+    out = Path(args.out)
+    if ((out / "config.json").exists() and not args.overwrite and not args.no_proposal
+            and not (out / "proposal" / "config.json").exists()):
+        # the model finished and its proposal did not (an interrupted run): resume that
+        print(f"{out} holds a trained bundle without its action proposal: training that")
+        _train_proposal(data, args.out, args.profile, args.seed, args.quiet, False,
+                        args.threads)
+        return
+    if args.overwrite and args.no_proposal and (out / "proposal").exists():
+        import shutil
+        shutil.rmtree(out / "proposal")  # it belonged to the model being replaced
     try:
         r = train(data, args.out, cfg, progress=not args.quiet, overwrite=args.overwrite,
                   threads=args.threads, reuse_representation=args.reuse_representation)
@@ -79,6 +91,33 @@ def cmd_train(args) -> None:
     per = ", ".join(f"{k} {v:.0f} s" for k, v in r.stage_seconds.items())
     print(f"trained {env_id} ({cfg.profile}, {cfg.encoder_kind}, seed {cfg.seed}) -> "
           f"{args.out}: {per}")
+    if not args.no_proposal:  # the action proposal, on the new bundle's latents
+        _train_proposal(data, args.out, args.profile, args.seed, args.quiet, args.overwrite,
+                        args.threads)
+
+
+def _train_proposal(data, bundle: str, profile_name: str, seed: int, quiet: bool,
+                    overwrite: bool, threads: int | None) -> None:
+    from training import BundleError
+    from training.config import proposal_profile
+    from training.proposal import train_proposal
+    try:
+        r = train_proposal(data, bundle, proposal_profile(profile_name), seed=seed,
+                           progress=not quiet, overwrite=overwrite, threads=threads)
+    except (BundleError, FileExistsError) as e:
+        raise CommandError(str(e)) from None
+    m = r.final_metrics
+    print(f"trained the action proposal -> {r.out_dir}: {r.seconds:.0f} s, held-in NLL "
+          f"state {m.get('nll_state', float('nan')):.3f}, goal "
+          f"{m.get('nll_goal', float('nan')):.3f}")
+
+
+def cmd_train_proposal(args) -> None:
+    from training import as_training_data
+    env_id = resolve_env(args.env)
+    data = as_training_data(_load_data(args.data, env_id))
+    _train_proposal(data, args.model, args.profile, args.seed, args.quiet, args.overwrite,
+                    args.threads)
 
 
 def cmd_train_baseline(args) -> None:
@@ -167,8 +206,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="take the context AE and encoder of BUNDLE (same dataset, same "
                    "representation config) and train only the latents' models; --out may "
                    "be BUNDLE itself with --overwrite")
+    t.add_argument("--no-proposal", action="store_true",
+                   help="skip the learned action proposal trained after the model "
+                        "(elast train-proposal adds it later)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
+
+    q = sub.add_parser("train-proposal", help="train the learned action proposal beside a "
+                       "model bundle (ELAST's --action-sampler learned)")
+    q.add_argument("env")
+    q.add_argument("--data", required=True,
+                   help="the bundle's dataset directory (elast collect), or minari:<id>")
+    q.add_argument("--model", required=True,
+                   help="the bundle; the proposal is stored in BUNDLE/proposal")
+    q.add_argument("--seed", type=non_negative, default=0)
+    q.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    q.add_argument("--threads", type=count, default=None)
+    q.add_argument("--overwrite", action="store_true")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=cmd_train_proposal)
 
     b = sub.add_parser("train-baseline", help="train a GCBC baseline beside a model bundle "
                        "(appendix C.3 on its latents, C.7 on images)")
@@ -260,6 +316,7 @@ RESUME_HINT = {
     "collect": "finished shards are kept; rerun the same command to resume",
     "train": "checkpoints are kept; rerun the same command to resume",
     "train-baseline": "checkpoints are kept; rerun the same command to resume",
+    "train-proposal": "checkpoints are kept; rerun the same command to resume",
     "report": "finished chunks are kept; rerun the same command to resume",
 }
 

@@ -27,9 +27,10 @@ from elast_cli.common import (
     resolve_env,
     seconds,
     short_name,
+    unit_interval,
     write_json,
 )
-from elast_ompl.planner.cfg import TAU_E_CHOICES, TAU_T_CHOICES
+from elast_ompl.planner.cfg import ACTION_SAMPLERS, TAU_E_CHOICES, TAU_T_CHOICES
 
 __all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
 
@@ -62,6 +63,10 @@ def planner_overrides(args) -> dict:
     tol = getattr(args, "edge_replay_tol", None)
     if tol is not None:
         out["edge_replay_tol"] = None if str(tol).lower() == "none" else float(tol)
+    if getattr(args, "action_sampler", None) is not None:
+        out["action_sampler"] = args.action_sampler
+    if getattr(args, "proposal_uniform_fraction", None) is not None:
+        out["proposal_uniform_fraction"] = args.proposal_uniform_fraction
     return out
 
 
@@ -83,6 +88,8 @@ def cem_overrides(args) -> dict:
         v = getattr(args, flag, None)
         if v is not None:
             out[name] = v
+    if getattr(args, "action_sampler", None) is not None:
+        out["action_sampler"] = args.action_sampler
     return out
 
 
@@ -194,8 +201,20 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
     else:
         ep = run_episode(env, model, task.goal_image, cfg, planner=planner,
                          context_image=task.context_image, reset_options={"task": task})
-    pos = np.asarray(ep.infos[-1]["state"][:2]) if ep.infos else task.start
-    return task, ep, float(np.linalg.norm(pos - task.goal))
+    state = np.asarray(ep.infos[-1]["state"]) if ep.infos else np.asarray(task.start)
+    return task, ep, final_distance(u, state, np.asarray(task.goal))
+
+
+def final_distance(u, state: np.ndarray, goal: np.ndarray) -> float:
+    """How far an episode ended from its goal, in the task's own terms: the position's
+    Euclidean distance where the goal is a position (block and arm tasks), else the
+    environment's state distance (the cable's segment centres, Metaworld's hand and
+    objects)."""
+    if goal.shape[-1] == 2:
+        return float(np.linalg.norm(state[:2] - goal))
+    if hasattr(u, "state_distances"):
+        return float(u.state_distances(state[None], goal[None])[0])
+    return float(np.linalg.norm(state - goal))
 
 
 # --- elast plan -------------------------------------------------------------------
@@ -206,7 +225,7 @@ def cmd_plan(args) -> None:
     out = check_out_dir(args.out, "--out")
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model)
+    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
@@ -383,6 +402,14 @@ def _check_ablation(planner: str, args) -> None:
     if getattr(args, "ablation", None) and planner in BASELINES:
         raise UsageError(f"--ablation changes ELAST's planner; it does not apply to "
                          f"the {planner} baseline")
+    if getattr(args, "action_sampler", None) is not None and planner in (
+            "collocation", "gcbc", "visual_gcbc"):
+        raise UsageError(f"--action-sampler picks the actions of ELAST's expansions, the "
+                         f"stock planners' controls and CEM's first population; the "
+                         f"{planner} baseline samples no actions")
+    if getattr(args, "proposal_uniform_fraction", None) is not None and planner in BASELINES:
+        raise UsageError(f"--proposal-uniform-fraction mixes the tree planners' expansion "
+                         f"actions; it does not apply to the {planner} baseline")
     if getattr(args, "shortcut", None) is not None and planner in BASELINES:
         raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
                          f"kpiece); the {planner} baseline executes its own actions")
@@ -409,7 +436,7 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
     args.difficulty = check_difficulty(env_id, args.difficulty)
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model)
+    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     log_ = None
@@ -442,7 +469,7 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
     under their seeds): [(task, EpisodeResult)], for pictures of stored results."""
     import envs
     env_id = resolve_env(args.env)
-    model = load_model(env_id, args.model)
+    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
     planner = _planner(args.planner)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
@@ -507,7 +534,7 @@ def cmd_benchmark(args) -> None:
                          "planners (elast, rrt, est, kpiece) through ompl.tools.Benchmark; "
                          "the baselines are not OMPL planners: compare them with elast "
                          "evaluate or elast report")
-    model = load_model(env_id, args.model)
+    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
     env = envs.make(env_id)
     try:
         u = env.unwrapped
@@ -555,6 +582,14 @@ def add_parsers(sub) -> None:
                        help="executability tolerance of policy edges in d_avg, or 'none'")
         p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
                        help="an ELAST ablation of appendix D.2-D.5")
+        p.add_argument("--action-sampler", default=None, choices=ACTION_SAMPLERS,
+                       help="where expansion actions come from: uniform (the paper's, the "
+                            "default), learned (the bundle's action proposal given the "
+                            "state) or learned_goal (given the state and the goal); for "
+                            "CEM, learned seeds its first population with proposal rollouts")
+        p.add_argument("--proposal-uniform-fraction", type=unit_interval, default=None,
+                       help="with a learned sampler, the share of actions still drawn "
+                            "uniformly (default 0.2)")
         p.add_argument("--feedback", default=None, choices=["on", "off"],
                        help="the MPC loop's execution feedback: a step that fell far short "
                             "of the model's prediction blocks that transition for the rest "

@@ -73,7 +73,14 @@ ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
     "single_model": (("BlockS-hard", "BlockAsym"), "single dynamics model (D.3)"),
     "no_rewire": (("BlockS-hard", "BlockAsym"), "no rewiring (D.4)"),
     "no_sparse": (("BlockS-hard", "BlockAsym"), "p_sparse = 0 (D.5)"),
+    # not an ablation: D.10's future work, ELAST with the learned action proposal
+    # (``--action-sampler learned``), on the tasks where uniform actions fall short and on
+    # the block tasks, where it must not hurt
+    "learned_actions": (("BlockS-hard", "BlockAsym", "BlockParam", "BlockParam8", "Button",
+                         "Drawer", "Hammer"), "learned action proposals (ours)"),
 }
+#: grid variants that plan with the bundle's learned action proposal
+SAMPLER_VARIANTS = {"learned_actions": "learned"}
 MODEL_ABLATIONS = ("vae", "vae_dyn")
 #: D.6: success against planning time on BlockS-hard (the defaults are the main cells)
 SWEEP_TASK = "BlockS-hard"
@@ -137,7 +144,11 @@ class Cell:
 
     @property
     def baseline(self) -> str | None:
-        return self.method if self.method in ("gcbc", "visual_gcbc") else None
+        """The companion model the cell needs beside its bundle: a GCBC baseline, or the
+        action proposal ("proposal") of a learned-sampler variant; None."""
+        if self.method in ("gcbc", "visual_gcbc"):
+            return self.method
+        return "proposal" if self.variant in SAMPLER_VARIANTS else None
 
     def evaluate_args(self) -> list[str]:
         """The `elast evaluate` arguments of this cell (without --cases)."""
@@ -153,6 +164,8 @@ class Cell:
             # the elite keeps Table 7's 10 % of the candidates
             a += ["--cem-iterations", str(i), "--cem-horizon", str(h),
                   "--cem-candidates", str(k), "--cem-elite", str(max(k // 10, 1))]
+        elif v in SAMPLER_VARIANTS:
+            a += ["--action-sampler", SAMPLER_VARIANTS[v]]
         elif v and v not in MODEL_ABLATIONS:
             a += ["--ablation", v]
         return a
@@ -242,12 +255,26 @@ class GridStore:
 _EXPECTED: dict[Cell, dict] = {}
 
 
+#: planner settings added after chunks were stored, with the value those chunks ran with
+#: (keyed by a field every config of that kind has): ELAST's and the stock planners'
+#: ElastCfg, and CEM's
+_ADDED_LATER = {"p_sparse": {"action_sampler": "uniform", "proposal_uniform_fraction": 0.2},
+                "elite": {"action_sampler": "uniform"}}
+
+
 def _recorded(planner_cfg: dict) -> dict:
     """A chunk's planner_cfg in today's form: a model-based planner's chunk stored before
-    the MPC loop recorded its execution feedback ran without it."""
-    if planner_cfg and "mpc_feedback" not in planner_cfg:
-        return {**planner_cfg, "mpc_feedback": None}
-    return planner_cfg
+    the MPC loop recorded its execution feedback ran without it, and one stored before a
+    setting existed ran with the value in ``_ADDED_LATER``."""
+    if not planner_cfg:
+        return planner_cfg
+    out = dict(planner_cfg)
+    out.setdefault("mpc_feedback", None)
+    for marker, added in _ADDED_LATER.items():
+        if marker in out:
+            for k, v in added.items():
+                out.setdefault(k, v)
+    return out
 
 
 def expected_planner_cfg(cell: Cell) -> dict:
@@ -292,6 +319,9 @@ def _task_train(env: str, kind: str, seed: int, threads: int, _dep=None) -> str:
 
 def _task_baseline(env: str, seed: int, kind: str, threads: int, _dep=None) -> str:
     out = model_dir(env, "cpc", seed)
+    if kind == "proposal":
+        return _cli(["train-proposal", env, "--data", str(DATA_DIR / env), "--model",
+                     str(out), "--seed", str(seed), "--threads", str(threads), "--quiet"])
     return _cli(["train-baseline", env, "--data", str(DATA_DIR / env), "--model", str(out),
                  "--kind", kind, "--seed", str(seed), "--threads", str(threads), "--quiet"])
 
@@ -309,8 +339,8 @@ def _task_chunk(chunk: Chunk, *_deps) -> dict:
 
 
 def _baseline_done(cell: Cell) -> bool:
-    p = cell.model / "baselines" / cell.baseline / "config.json"
-    return p.exists()
+    sub = ("proposal",) if cell.baseline == "proposal" else ("baselines", cell.baseline)
+    return cell.model.joinpath(*sub, "config.json").exists()
 
 
 def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: int = 25,
@@ -516,13 +546,22 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
               lambda e: _fmt_num(e, "steps", ".1f"), cols)
         table(f"Planning time per query (s, median over queries; mean over seeds), {group}",
               mains, lambda e: _fmt_num(e, "time_median", ".3g"), cols)
-    abl = [("elast", "ELAST")] + [(f"elast[{a}]", t) for a, (_, t) in ABLATION_GRID.items()
+    ablations = {a: v for a, v in ABLATION_GRID.items() if a not in SAMPLER_VARIANTS}
+    abl = [("elast", "ELAST")] + [(f"elast[{a}]", t) for a, (_, t) in ablations.items()
                                   if any(n == f"elast[{a}]" for _, n in agg)]
-    abl_tasks = [t for t in tasks if any(t in ts for ts, _ in ABLATION_GRID.values())]
+    abl_tasks = [t for t in tasks if any(t in ts for ts, _ in ablations.values())]
     table("Ablations of ELAST: success rate (%)", abl, lambda e: _fmt_success(e, n_seeds),
           abl_tasks)
     table("Ablations of ELAST: steps to success", abl, lambda e: _fmt_num(e, "steps", ".1f"),
           abl_tasks)
+    for v in SAMPLER_VARIANTS:
+        v_tasks = [t for t in tasks if t in ABLATION_GRID[v][0]]
+        rows = [("elast", "ELAST (uniform actions)"), (f"elast[{v}]", ABLATION_GRID[v][1])]
+        if v_tasks and any(n == f"elast[{v}]" for _, n in agg):
+            table("Learned action proposals: success rate (%)", rows,
+                  lambda e: _fmt_success(e, n_seeds), v_tasks)
+            table("Learned action proposals: steps to success", rows,
+                  lambda e: _fmt_num(e, "steps", ".1f"), v_tasks)
     sweep = ([("elast", f"ELAST n_iter={10000}")]
              + [(f"elast[n_iter={n}]", f"ELAST n_iter={n}") for n in ELAST_SWEEP]
              + [("cem", "CEM I=10,H=50,K=1000")]

@@ -46,6 +46,7 @@ _EXPORTS = {
     "PlanResult": "elast_ompl.planner.result", "PlanStatus": "elast_ompl.planner.result",
     "EdgeKind": "elast_ompl.planner.tree", "TreeSnapshot": "elast_ompl.planner.tree",
     "ModelOutputError": "elast_ompl.planner.transitions",
+    "ActionProposal": "elast_ompl.planner.actions",
     "ELAST": "elast_ompl.planner.elast",
     "LatentProblem": "elast_ompl.problem", "build_problem": "elast_ompl.problem",
     "make_planner": "elast_ompl.problem", "plan_with": "elast_ompl.problem",
@@ -74,6 +75,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
     # ruff: noqa: F401
     from elast_ompl.mpc import EpisodeResult, MPCCfg, run_episode
+    from elast_ompl.planner.actions import ActionProposal
     from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults
     from elast_ompl.planner.elast import ELAST
     from elast_ompl.planner.result import PlanResult, PlanStatus

@@ -162,7 +162,7 @@ def check_image(image: np.ndarray, name: str) -> np.ndarray:
     return image
 
 
-def _encode(model: LatentModel, image: np.ndarray, name: str) -> np.ndarray:
+def encode_image(model: LatentModel, image: np.ndarray, name: str) -> np.ndarray:
     z = np.asarray(model.encode(check_image(image, name)[None]), np.float32)
     if z.shape != (1, int(model.latent_dim)):
         raise ValueError(f"model.encode returned shape {z.shape}, expected "
@@ -172,14 +172,14 @@ def _encode(model: LatentModel, image: np.ndarray, name: str) -> np.ndarray:
     return z[0]
 
 
-class _Trajectory:
+class Trajectory:
     """What an episode records, and the one environment step shared by every executor
     (ELAST's here, the baselines' in ``elast_ompl.baselines``)."""
 
     def __init__(self, model: LatentModel, obs: np.ndarray, keep_observations: bool):
         self.model, self.keep = model, keep_observations
         self.observations = [obs] if keep_observations else []
-        self.latents = [_encode(model, obs, "observation")]
+        self.latents = [encode_image(model, obs, "observation")]
         self.actions: list[np.ndarray] = []
         self.infos: list[dict] = []
 
@@ -189,7 +189,7 @@ class _Trajectory:
         res.steps += 1
         self.actions.append(a)
         self.infos.append(info)
-        self.latents.append(_encode(self.model, obs, "observation"))
+        self.latents.append(encode_image(self.model, obs, "observation"))
         if self.keep:
             self.observations.append(obs)
         if info.get("success", False):
@@ -239,7 +239,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     cal = Calibration.from_any(model.calibration)
     tol = cfg.waypoint_tol if cfg.waypoint_tol is not None else cal.r_discard
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
-    z_goal = _encode(model, goal_image, "goal_image")
+    z_goal = encode_image(model, goal_image, "goal_image")
     checker = TransitionChecker(model, cfg.planner)
 
     if initial_observation is None:
@@ -248,7 +248,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         obs, info = initial_observation, {}
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=planner.lower())
-    traj = _Trajectory(model, obs, cfg.keep_observations)
+    traj = Trajectory(model, obs, cfg.keep_observations)
     path: np.ndarray | None = None
     idx = 0  # waypoint the system is at on the current path
     since_plan = 0
@@ -295,11 +295,11 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         since_plan += 1
         blocked_now = False
         if cfg.feedback is not None and not end_reason:
-            blocked_now = _observe(model, z_now, a, traj.latents[-1], res)
+            blocked_now = observe_step(model, z_now, a, traj.latents[-1], res)
     return traj.finish(res, end_reason, low.shape[0])
 
 
-def _observe(model: FeedbackModel, z: np.ndarray, a: np.ndarray, z_obs: np.ndarray,
+def observe_step(model: FeedbackModel, z: np.ndarray, a: np.ndarray, z_obs: np.ndarray,
              res: EpisodeResult) -> bool:
     """Execution feedback after one step; True (replan) when the step was blocked."""
     if not model.observe(z, a, z_obs):

@@ -4,7 +4,9 @@
 ``oc.SimpleSetup`` with
 
 * the latent ``RealVectorStateSpace`` (calibration bounds) and the action
-  ``RealVectorControlSpace`` (``spaces``), one control = one model step;
+  ``RealVectorControlSpace`` (``spaces``), one control = one model step (with a learned
+  ``cfg.action_sampler``: the proposal's noise box instead, ``planner/actions.py``, so the
+  stock planners draw their controls from the same proposal as ELAST);
 * the ensemble-mean ``LatentPropagator`` with rejection-by-out-of-bounds (``propagator``)
   and the ``satisfiesBounds`` validity checker (``validity``);
 * an ``ob.GoalState`` at z_goal with threshold = the goal radius (``goals``).
@@ -36,10 +38,11 @@ from ompl import control as oc
 from ompl import util as ou
 
 from elast_ompl.goals import make_goal
+from elast_ompl.planner.actions import ProposalControls
 from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.planner.elast import ELAST
 from elast_ompl.planner.result import PlanResult, PlanStatus
-from elast_ompl.planner.search import SAME_STATE_ATOL, _as_latent
+from elast_ompl.planner.search import SAME_STATE_ATOL, as_latent
 from elast_ompl.propagator import LatentPropagator
 from elast_ompl.protocols import Calibration, LatentModel
 from elast_ompl.spaces import make_control_space, make_state_space, new_state, path_to_arrays
@@ -130,17 +133,24 @@ class LatentProblem:
         self.model, self.cfg = model, cfg
         cal = Calibration.from_any(model.calibration)
         self.dim, self.action_dim = int(model.latent_dim), int(model.action_dim)
-        self.z_start = _as_latent("z_start", z_start, self.dim)
-        self.z_goal = _as_latent("z_goal", z_goal, self.dim)
+        self.z_start = as_latent("z_start", z_start, self.dim)
+        self.z_goal = as_latent("z_goal", z_goal, self.dim)
         self.goal_radius = (float(cfg.goal_radius) if cfg.goal_radius is not None
                             else cfg.r_neigh_scale * float(cal.d_avg))
         self.space = make_state_space(cal, self.dim)
-        self.cspace = make_control_space(self.space, model.action_low, model.action_high)
+        # with a learned action sampler every planner's controls are the proposal's noise
+        # (the stock planners sample them uniformly; the propagator maps them to actions)
+        self.controls = ProposalControls.for_cfg(model, cfg, self.z_goal)
+        if self.controls is None:
+            self.cspace = make_control_space(self.space, model.action_low, model.action_high)
+        else:
+            n = self.controls.dim
+            self.cspace = make_control_space(self.space, np.zeros(n), np.ones(n))
         self.ss = oc.SimpleSetup(self.cspace)
         self.si = self.ss.getSpaceInformation()
         self.si.setPropagationStepSize(1.0)
         self.si.setMinMaxControlDuration(1, 1)
-        self.propagator = LatentPropagator(model, cfg)
+        self.propagator = LatentPropagator(model, cfg, self.controls)
         self.ss.setStatePropagator(self.propagator)
         self.ss.setStateValidityChecker(bounds_checker(self.space))
         # ELAST honours a checker the user sets later, not this one (the learned model
@@ -247,8 +257,10 @@ class LatentProblem:
         del pd
         if not self.ss.haveSolutionPath():
             return self._failed(status, elapsed, n_nodes=n_nodes, n_iter=n_prop)
-        latents, actions, _ = path_to_arrays(self.ss.getSolutionPath(), self.dim,
-                                             self.action_dim)
+        n_controls = self.action_dim if self.controls is None else self.controls.dim
+        latents, actions, _ = path_to_arrays(self.ss.getSolutionPath(), self.dim, n_controls)
+        if self.controls is not None and len(actions):
+            actions = self.controls.actions(latents[:-1], actions)
         exact = bool(self.ss.haveExactSolutionPath())
         gdist = float(np.linalg.norm(latents[-1] - self.z_goal))
         seg = np.linalg.norm(np.diff(latents, axis=0), axis=1)
@@ -305,8 +317,8 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
     cfg = cfg if cfg is not None else ElastCfg()
     if quiet:
         quiet_ompl("warn")
-    z_start = _as_latent("z_start", z_start, int(model.latent_dim))
-    z_goal = _as_latent("z_goal", z_goal, int(model.latent_dim))
+    z_start = as_latent("z_start", z_start, int(model.latent_dim))
+    z_goal = as_latent("z_goal", z_goal, int(model.latent_dim))
     if planner.lower() != "elast" and np.linalg.norm(z_goal - z_start) <= SAME_STATE_ATOL:
         # OMPL's stock planners would still expand; the answer is known
         return PlanResult(status=PlanStatus.EXACT, latents=z_start[None].copy(),

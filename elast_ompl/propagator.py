@@ -27,7 +27,7 @@ from ompl import base as ob
 from ompl import control as oc
 
 from elast_ompl.planner.cfg import ElastCfg
-from elast_ompl.planner.neighbors import _einsum
+from elast_ompl.planner.neighbors import c_einsum
 from elast_ompl.planner.transitions import ModelOutputError, TransitionChecker
 from elast_ompl.protocols import LatentModel
 
@@ -46,6 +46,9 @@ class LatentPropagator:
     Args:
         model: the LatentModel; cfg: supplies tau_t, tau_e, use_rejection, single_model
             (None: the defaults).
+        controls: a ``ProposalControls`` when the control space is a learned proposal's
+            noise box (``ElastCfg.action_sampler``): each control is mapped to its action
+            given the state before the model step. None: controls are actions.
 
     Attributes:
         n_calls: propagations made (one per model step), the stock planners' iteration
@@ -53,8 +56,11 @@ class LatentPropagator:
         n_rejected: propagations rejected (written out of bounds).
     """
 
-    def __init__(self, model: LatentModel, cfg: ElastCfg | None = None):
+    def __init__(self, model: LatentModel, cfg: ElastCfg | None = None, controls=None):
         self.checker = TransitionChecker(model, cfg if cfg is not None else ElastCfg())
+        #: ``ProposalControls`` when the controls are a learned proposal's noise, else None
+        self.controls = controls
+        self._n_controls = controls.dim if controls is not None else None
         ck = self.checker
         self.model = model
         self.dim, self.action_dim = ck.dim, ck.action_dim
@@ -89,7 +95,7 @@ class LatentPropagator:
         if self._rejection:
             if self._variance:
                 dev = out - mean
-                if float(_einsum("mbd,mbd->", dev, dev)) * self._inv_md > self._var_thr:
+                if float(c_einsum("mbd,mbd->", dev, dev)) * self._inv_md > self._var_thr:
                     return mean, False
             dens = float(self.model.log_density(z, mean)[0])
             if math.isnan(dens):
@@ -103,7 +109,11 @@ class LatentPropagator:
         d = self.dim
         z, a = self._z, self._a
         z[0] = start[0:d]
-        a[0] = [control[j] for j in self._arange_a]
+        if self.controls is None:
+            a[0] = [control[j] for j in self._arange_a]
+        else:  # the control is proposal noise: its action given this state
+            a[0] = self.controls.actions(z, np.array([[control[j] for j in
+                                                        range(self._n_controls)]]))[0]
         steps = round(duration)
         if steps > 1:
             self._multi_step(z, a, steps, result)
@@ -123,7 +133,7 @@ class LatentPropagator:
         elif self._rejection:
             if self._variance:
                 dev = out - mean
-                valid = float(_einsum("mbd,mbd->", dev, dev)) * self._inv_md <= self._var_thr
+                valid = float(c_einsum("mbd,mbd->", dev, dev)) * self._inv_md <= self._var_thr
             if valid:
                 dens = float(self.model.log_density(z, mean)[0])
                 if math.isnan(dens):

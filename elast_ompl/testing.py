@@ -12,6 +12,11 @@ protocol checker for any LatentModel.
   lies), so variance rejection keeps plans off the rim between the support and the
   square. It is calibrated from its own random transitions with the percentile rule of
   docs/METHOD.md section 3.
+* ``ThinActionModel``: the fake model with a third action channel, a "grip" that must lie
+  in a thin band (``GRIP_BAND``) for the point to move at all: the shape of a grasping
+  task, where the useful actions are a thin set that uniform sampling rarely hits; its
+  calibration data (like a data policy's) holds the grip in the band. ``BandProposal`` is
+  an action proposal drawing from that data distribution.
 * ``RandomMLPModel``: ELAST's network sizes with random weights, for timing.
 * ``PointMassEnv``: the world behind the gymnasium API (image observations,
   ``info["success"]``), so MPC runs without a simulator.
@@ -38,6 +43,8 @@ __all__ = [
     "PointMassEnv",
     "PointMassWorld",
     "RandomMLPModel",
+    "ThinActionModel",
+    "BandProposal",
     "calibration_from_transitions",
     "check_latent_model",
 ]
@@ -277,6 +284,86 @@ class FakeLatentModel:
         self.n_predicted = 0
         var = members.var(axis=0).mean(axis=1)
         return calibration_from_transitions(z, z_next, self.log_density(z, z_next), var)
+
+
+class ThinActionModel(FakeLatentModel):
+    """``FakeLatentModel`` with actions (dx, dy, grip) in [-1, 1]^3: the point moves by
+    ``step`` * (dx, dy) only while the grip lies in ``GRIP_BAND`` (5 % of its range), and
+    stays put otherwise. The calibration data hold the grip in the band (a data policy's
+    actions, not uniform ones), so d_avg is the length of a real move."""
+
+    GRIP_BAND = (0.75, 0.85)
+
+    def __init__(self, latent_dim: int = 16, n_members: int = 3,
+                 world: PointMassWorld = PointMassWorld(), n_calibration: int = 20000,
+                 seed: int = 0):
+        super().__init__(latent_dim, n_members, world, n_calibration, seed)
+        self.action_dim = 3
+        self.action_low = -np.ones(3, np.float32)
+        self.action_high = np.ones(3, np.float32)
+
+    def gripping(self, a: np.ndarray) -> np.ndarray:
+        g = np.asarray(a)[:, 2]
+        return (g >= self.GRIP_BAND[0]) & (g <= self.GRIP_BAND[1])
+
+    def data_actions(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n actions of the data policy: a uniform direction, the grip in the band."""
+        a = rng.uniform(-1.0, 1.0, (n, 3))
+        a[:, 2] = rng.uniform(*self.GRIP_BAND, n)
+        return a.astype(np.float32)
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a, np.float64)
+        move = np.where(self.gripping(a)[:, None], a[:, :2], 0.0)
+        return super().predict(z, move)
+
+    def predict_mean_vjp(self, z, a, g):
+        raise NotImplementedError("ThinActionModel has no gradient (the band is a step)")
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        d = super().propose_action(z, z_next)
+        grip = np.full((d.shape[0], 1), np.mean(self.GRIP_BAND), np.float32)
+        return np.concatenate([d, grip], axis=1)
+
+    def _calibrate(self, rng: np.random.Generator, n: int) -> Calibration:
+        p = self.world.sample_free(rng, 2 * n)
+        a = self.data_actions(rng, 2 * n)
+        q = self.world.dynamics(p, a[:, :2])
+        inside = np.abs(q).max(axis=1) <= self.world.support
+        p, a, q = p[inside][:n], a[inside][:n], q[inside][:n]
+        z, z_next = self.embed(p), self.embed(q)
+        self.action_dim = 3  # predict reads the grip before __init__ has set it
+        members = self.predict(z, a)
+        self.n_predicted = 0
+        var = members.var(axis=0).mean(axis=1)
+        return calibration_from_transitions(z, z_next, self.log_density(z, z_next), var)
+
+
+class BandProposal:
+    """An action proposal for ``ThinActionModel``: its data policy's distribution (the
+    state and goal are not read)."""
+
+    goal_conditioned = True
+
+    def __init__(self, model: ThinActionModel):
+        self._model = model
+
+    def transform(self, z: np.ndarray, noise: np.ndarray,
+                  z_goal: np.ndarray | None = None) -> np.ndarray:
+        """A uniform direction and a grip in the band, from uniform noise (B, 7)."""
+        noise = np.asarray(noise, np.float64)
+        lo, hi = self._model.GRIP_BAND
+        return np.concatenate([2.0 * noise[:, 1:3] - 1.0, lo + (hi - lo) * noise[:, 3:4]],
+                              axis=1).astype(np.float32)
+
+    def inverse(self, z: np.ndarray, actions: np.ndarray,
+                z_goal: np.ndarray | None = None) -> np.ndarray:
+        lo, hi = self._model.GRIP_BAND
+        a = np.asarray(actions, np.float64)
+        u = np.full((a.shape[0], 7), 0.5)
+        u[:, 1:3] = (a[:, :2] + 1.0) / 2.0
+        u[:, 3] = np.clip((a[:, 2] - lo) / (hi - lo), 0.0, 1.0)
+        return u
 
 
 class RandomMLPModel:

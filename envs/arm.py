@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from envs.block import BACKGROUND_RGB, LABEL_OBSTACLE, OBSTACLE_RGB, BlockEnv, _Scene
+from envs.block import BACKGROUND_RGB, LABEL_OBSTACLE, OBSTACLE_RGB, BlockEnv, Scene
 from envs.geometry import (
     ConfigGrid,
     capsule_coverage,
@@ -219,10 +219,10 @@ class PlanarArmEnv(BlockEnv):
         gap = arm_clearance(q, discs, cfg.link_lengths, cfg.link_half_width)
         return inside & (gap >= clearance)
 
-    def _free(self, points: np.ndarray, scene: _Scene) -> np.ndarray:
+    def _free(self, points: np.ndarray, scene: Scene) -> np.ndarray:
         return self._free_q(points, scene.obstacles)
 
-    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
+    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: Scene) -> bool:
         a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
         n = max(2, int(np.ceil(np.abs(b - a).max() / 0.01)) + 1)  # every 0.01 rad
         t = np.linspace(0.0, 1.0, n)[:, None]
@@ -242,7 +242,7 @@ class PlanarArmEnv(BlockEnv):
         return bool(np.abs(np.asarray(pos) - np.asarray(goal)).max() <= self.cfg.goal_tol)
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         for _ in range(200):
             a, b = self.sample_free_positions(rng, 2, scene.context).astype(np.float64)
             if (abs(a[0] - b[0]) < self.MIN_BASE_ANGLE

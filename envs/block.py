@@ -117,7 +117,7 @@ class Task:
 
 
 @dataclass(eq=False)
-class _Scene:
+class Scene:
     """One obstacle layout with its cached rendering and configuration-space grid."""
 
     context: np.ndarray | None
@@ -161,7 +161,7 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._configure(cfg or self.cfg_class(), overrides, render_mode, action_dim=2)
         cfg = self.cfg
         self.state_names: tuple[str, ...] = self.position_names + self.context_names
-        self._scenes: OrderedDict[bytes | None, _Scene] = OrderedDict()
+        self._scenes: OrderedDict[bytes | None, Scene] = OrderedDict()
         self._client = p.connect(p.DIRECT)
         self._visuals = False  # PyBullet visual shapes, only needed by pybullet_image()
         self._block_id = -1
@@ -186,7 +186,7 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         return None
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         """A (start, goal) candidate of a non-easy difficulty, checked by the caller (None:
         no candidate this try)."""
         raise NotImplementedError
@@ -209,14 +209,14 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                              f" got {np.shape(context)}")
         return c
 
-    def _scene_for(self, context: np.ndarray | None, grid: ConfigGrid | None = None) -> _Scene:
+    def _scene_for(self, context: np.ndarray | None, grid: ConfigGrid | None = None) -> Scene:
         context = self._check_context(context)
         k = _key(context)
         scene = self._scenes.get(k)
         if scene is None:
             obstacles = self._obstacles(context)
             background, labels = self._render_background(obstacles)
-            scene = _Scene(context, obstacles, background, labels, grid)
+            scene = Scene(context, obstacles, background, labels, grid)
             self._scenes[k] = scene
             if len(self._scenes) > self._scene_cache_size:
                 self._scenes.popitem(last=False)
@@ -233,11 +233,11 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         background[labels == LABEL_OBSTACLE] = OBSTACLE_RGB
         return background, labels
 
-    def _free(self, points: np.ndarray, scene: _Scene) -> np.ndarray:
+    def _free(self, points: np.ndarray, scene: Scene) -> np.ndarray:
         """Whether each position (N, 2) is free in the scene: (N,) bool."""
         return is_free(points, scene.obstacles, self.cfg.half_size, self.cfg.block_half)
 
-    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
+    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: Scene) -> bool:
         """Whether the straight line from position a (2,) to b (2,) stays free."""
         return segment_is_free(a, b, scene.obstacles, self.cfg.half_size, self.cfg.block_half)
 
@@ -251,10 +251,10 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """Success test: within ``goal_tol`` of the goal (Euclidean)."""
         return bool(np.linalg.norm(pos - goal) <= self.cfg.goal_tol)
 
-    def _current_or(self, context: np.ndarray | None) -> _Scene:
+    def _current_or(self, context: np.ndarray | None) -> Scene:
         return self._scene if context is None else self._scene_for(context)
 
-    def _grid(self, scene: _Scene) -> ConfigGrid:
+    def _grid(self, scene: Scene) -> ConfigGrid:
         if scene.grid is None:
             scene.grid = self._make_grid(scene.obstacles)
         return scene.grid
@@ -553,7 +553,7 @@ class BlockEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                     difficulty=difficulty)
 
     def _sample_easy(self, rng: np.random.Generator,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray]:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         """A nearby goal (``easy_distance`` away, 0.3-1.0 for the blocks) reachable in a
         straight line (not through a stream)."""
         while True:
@@ -608,7 +608,7 @@ class BlockSEnv(BlockEnv):
                 (x0, x1, y + t + h, H - h)]
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         c = self.corridors()
         if difficulty == "hard":
             a, b = c[0], c[2]
@@ -642,7 +642,7 @@ class BlockAsymEnv(BlockEnv):
         return np.array([[0.0, 0.0, c, c, 0.0]])
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         H, h, c = self.cfg.half_size, self.cfg.block_half, self.CENTRE_HALF
         _, _, y0, y1 = self.one_way.box
         xs = (-H + h, -c - h)
@@ -675,7 +675,7 @@ class BlockParamEnv(BlockEnv):
         return np.array([[float(context[0]), 0.0, self.WALL_HALF_T, self.WALL_HALF_LEN, 0.0]])
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         H, h, t, L = self.cfg.half_size, self.cfg.block_half, self.WALL_HALF_T, self.WALL_HALF_LEN
         wx = float(scene.context[0])
         left = self._uniform_box(rng, (-H + h, wx - t - h, -L, L))
@@ -731,7 +731,7 @@ class BlockParam8Env(BlockEnv):
         return np.asarray(context, dtype=np.float64).reshape(self.N_RECTS, 5)
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         for _ in range(200):
             a, b = self.sample_free_positions(rng, 2, scene.context).astype(np.float64)
             if np.linalg.norm(a - b) >= self.MIN_DISTANCE:

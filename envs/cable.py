@@ -658,10 +658,15 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def distance(self, state: np.ndarray, goal: np.ndarray) -> float:
         """Mean distance between the segment centres of two states (m)."""
+        return float(self.state_distances(state, goal))
+
+    def state_distances(self, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """``distance`` for batches of true states (..., S): (...,) float64."""
         n = self.cfg.segments
-        a = np.asarray(state, np.float64)[:2 * n].reshape(n, 2)
-        b = np.asarray(goal, np.float64)[:2 * n].reshape(n, 2)
-        return float(np.linalg.norm(a - b, axis=1).mean())
+        P, Q = np.asarray(P, np.float64), np.asarray(Q, np.float64)
+        a = P[..., :2 * n].reshape(P.shape[:-1] + (n, 2))
+        b = Q[..., :2 * n].reshape(Q.shape[:-1] + (n, 2))
+        return np.linalg.norm(a - b, axis=-1).mean(-1)
 
     # -- images -------------------------------------------------------------------------
     def render_image(self) -> np.ndarray:

@@ -275,7 +275,7 @@ def _held_actions(rng: np.random.Generator, horizon: int, hold_min: int,
     return out
 
 
-def _collect_shard(env: Any, rng: np.random.Generator, episodes: range, cfg: CollectCfg,
+def collect_shard(env: Any, rng: np.random.Generator, episodes: range, cfg: CollectCfg,
                    contexts: np.ndarray | None, bar: tqdm) -> dict[str, np.ndarray]:
     n, T = len(episodes), cfg.horizon
     S = env.cfg.image_size
@@ -375,7 +375,7 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
                     continue
                 eps = range(k * cfg.shard_size, min((k + 1) * cfg.shard_size, cfg.episodes))
                 rng = np.random.default_rng([seed, 0, k])
-                data = _npz_bytes(_collect_shard(env, rng, eps, cfg, contexts, bar))
+                data = _npz_bytes(collect_shard(env, rng, eps, cfg, contexts, bar))
                 _atomic_write(out / name, data)
                 meta["shards"] = sorted(
                     [s for s in meta["shards"] if s["file"] != name]

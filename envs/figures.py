@@ -18,7 +18,7 @@ import numpy as np
 
 from envs import ARM_IDS, CABLE_IDS, ENV_IDS, METAWORLD_IDS, make, resolve_env_id
 from envs.controllers import rollout
-from envs.dataset import DEFAULT_COLLECT, CollectCfg, _collect_shard
+from envs.dataset import DEFAULT_COLLECT, CollectCfg, collect_shard
 
 logger = logging.getLogger(__name__)
 
@@ -37,7 +37,7 @@ def env_figure(name: str, out: Path, seed: int = 0) -> Path:
         rng = np.random.default_rng(seed)
         task = base.sample_task(rng)
         path = rollout(env, task, "geodesic")
-        frames = _collect_shard(base, np.random.default_rng([seed, 2]), range(1),
+        frames = collect_shard(base, np.random.default_rng([seed, 2]), range(1),
                                 CollectCfg(episodes=1, per_context=1), None if task.context
                                 is None else task.context[None], tqdm(disable=True))["obs"][0]
         panels = [("start", base.render_state(task.start, task.context)),

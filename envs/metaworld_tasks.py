@@ -307,6 +307,14 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """True low-dimensional state (``state_names``): (S,) float32."""
         return np.concatenate([self._mw_obs[:4], self._objects()]).astype(np.float32)
 
+    def state_distances(self, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """Euclidean distance (m) between the positions in two batches of true states
+        (N, S): the hand's and every moving object's (``motion_groups``); the gripper
+        opening and the hammer's orientation are left out (other units). (N,) float64."""
+        dims = [0, 1, 2] + sorted({i for g in self.motion_groups.values() for i in g})
+        d = np.asarray(P, np.float64)[..., dims] - np.asarray(Q, np.float64)[..., dims]
+        return np.linalg.norm(d, axis=-1)
+
     def is_success(self) -> bool:
         """Metaworld's own success test on the current state."""
         _, info = self._mw.evaluate_state(self._mw_obs, np.zeros(4, np.float32))

@@ -44,7 +44,7 @@ from envs.block import (
     LABEL_OBSTACLE,
     OBSTACLE_RGB,
     BlockEnv,
-    _Scene,
+    Scene,
 )
 from envs.geometry import (
     ConfigGrid,
@@ -178,10 +178,10 @@ class ReachEnv(BlockEnv):
         clear = rect_signed_distance(pts, obstacles).min(axis=1) >= r
         return clear & (np.abs(pts).max(axis=1) <= H - r)
 
-    def _free(self, points: np.ndarray, scene: _Scene) -> np.ndarray:
+    def _free(self, points: np.ndarray, scene: Scene) -> np.ndarray:
         return self._free_xy(points, scene.obstacles)
 
-    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: _Scene) -> bool:
+    def _segment_free(self, a: np.ndarray, b: np.ndarray, scene: Scene) -> bool:
         a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
         n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.002)) + 1)  # every 2 mm
         t = np.linspace(0.0, 1.0, n)[:, None]
@@ -207,7 +207,7 @@ class ReachEnv(BlockEnv):
         return [(x0, x1, -bh, -sh - r), (x0, x1, sh + r, bh)]
 
     def _sample_hard(self, rng: np.random.Generator, difficulty: str,
-                     scene: _Scene) -> tuple[np.ndarray, np.ndarray] | None:
+                     scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
         a, b = (self._uniform_box(rng, box) for box in self.pockets())
         return (a, b) if rng.random() < 0.5 else (b, a)
 

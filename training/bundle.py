@@ -8,6 +8,8 @@ A bundle is a directory::
     fingerprint.json   the training dataset's identity (env, seed, size, shard checksums)
     metrics/*.csv      per-step training metrics of every stage
     baselines/<kind>/  optional GCBC baselines trained beside it (``training.gcbc``)
+    proposal/          optional learned action proposal (``training.proposal``), loaded
+                       with the bundle as ``model.action_proposal``
 
 ``config.json`` is written last and atomically, so an interrupted write never leaves a
 bundle that loads. Loading checks the checksum and the module shapes against the config.
@@ -42,7 +44,8 @@ from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedL
 
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
            "runtime_from_modules", "read_json_object", "seal_config", "check_sealed",
-           "load_shipped", "SHIPPED_MODELS_DIR"]
+           "load_shipped", "SHIPPED_MODELS_DIR", "sha256_file", "write_json_atomic", "short_env",
+           "same_env"]
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +115,7 @@ def runtime_from_modules(m: dict, cfg: TrainCfg, env_id: str, action_low, action
         glimpse=m.get("glimpse"))
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -120,7 +123,7 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _write_json(path: Path, obj) -> None:
+def write_json_atomic(path: Path, obj) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
     os.replace(tmp, path)
@@ -157,7 +160,7 @@ def seal_config(directory: Path, conf: dict, files: tuple[str, ...]) -> dict:
     and of its own content in ``config_sha256``, so that an edited or swapped file, the
     config itself included, is refused on loading."""
     conf = {k: v for k, v in conf.items() if k != "config_sha256"}
-    conf["files_sha256"] = {f: _sha256(Path(directory) / f) for f in files}
+    conf["files_sha256"] = {f: sha256_file(Path(directory) / f) for f in files}
     conf["config_sha256"] = _canonical_sha(conf)
     return conf
 
@@ -182,7 +185,7 @@ def check_sealed(directory: Path, conf: dict, what: str) -> None:
         if not f.exists():
             raise BundleError(f"{f} is missing: the {what} is incomplete; retrain it or copy "
                               "the whole directory again")
-        if _sha256(f) != sha:
+        if sha256_file(f) != sha:
             raise BundleError(f"{f} does not match config.json (checksum): it was edited or "
                               f"comes from another run; restore it or retrain the {what}")
 
@@ -201,15 +204,15 @@ def write_bundle(out: Path, m: dict, cfg: TrainCfg, calib: ModelCalibration, *, 
         cfg_path.unlink()  # the bundle reads as incomplete until rewritten below
     weights = out / "weights.pt"
     atomic_torch_save({k: v.state_dict() for k, v in m.items()}, weights)
-    _write_json(out / "calibration.json", calib.to_dict())
-    _write_json(out / "fingerprint.json", fingerprint or {})
-    _write_json(cfg_path, seal_config(out, {
+    write_json_atomic(out / "calibration.json", calib.to_dict())
+    write_json_atomic(out / "fingerprint.json", fingerprint or {})
+    write_json_atomic(cfg_path, seal_config(out, {
         "format": BUNDLE_FORMAT, "env_id": env_id, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "train_cfg": cfg.to_dict(), "action_low": np.asarray(action_low).tolist(),
         "action_high": np.asarray(action_high).tolist(),
         "latent_dim": int(calib.z_low.shape[0]),
         "has_context": "context_ae" in m, "modules": sorted(m),
-        "weights_sha256": _sha256(weights),
+        "weights_sha256": sha256_file(weights),
         "stage_seconds": stage_seconds or {}, "final_metrics": final_metrics or {},
         "same_representation_as": list(same_representation_as or []),
     }, BUNDLE_FILES))
@@ -230,11 +233,11 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
     if conf.get("format") != BUNDLE_FORMAT:
         raise BundleError(f"{path}: bundle format {conf.get('format')!r}, this version reads "
                           f"{BUNDLE_FORMAT!r}; retrain the model")
-    if env_id is not None and not _same_env(conf["env_id"], env_id):
+    if env_id is not None and not same_env(conf["env_id"], env_id):
         raise BundleError(f"{path} is a model for {conf['env_id']}, not for {env_id}; pass "
                           "--model with a bundle trained on this environment")
     weights = path / "weights.pt"
-    if not weights.exists() or _sha256(weights) != conf["weights_sha256"]:
+    if not weights.exists() or sha256_file(weights) != conf["weights_sha256"]:
         raise BundleError(f"{path}/weights.pt is missing or does not match config.json "
                           "(checksum); the bundle is corrupt or was assembled from two runs")
     check_sealed(path, conf, "model bundle")
@@ -271,14 +274,23 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
             raise BundleError(f"{path}: the weights of {name!r} do not match config.json "
                               f"({str(e).splitlines()[0]}); retrain or use the matching "
                               "config") from e
-    return runtime_from_modules(m, cfg, conf["env_id"], np.asarray(conf["action_low"], np.float32),
-                                np.asarray(conf["action_high"], np.float32), calib)
+    model = runtime_from_modules(m, cfg, conf["env_id"],
+                                 np.asarray(conf["action_low"], np.float32),
+                                 np.asarray(conf["action_high"], np.float32), calib)
+    from training.proposal import load_proposal  # it imports this module
+    try:
+        proposal = load_proposal(path, conf)
+    except BundleError as e:  # the model is fine; only ``learned`` sampling is refused
+        log.warning("%s: its action proposal is not loaded: %s", path, e)
+        model.action_proposal_error = str(e)
+        return model
+    return model if proposal is None else model.with_proposal(proposal)
 
 
 def load_shipped(env: str) -> TrainedLatentModel:
     """The shipped (seed-0, quick-profile) model of an environment: ``"BlockS"`` or
     ``"elast/BlockS-v0"`` -> the TrainedLatentModel of ``models/BlockS``."""
-    short = _short_env(env)
+    short = short_env(env)
     path = SHIPPED_MODELS_DIR / short
     if not (path / "config.json").exists():
         have = sorted(p.name for p in SHIPPED_MODELS_DIR.glob("*") if (p / "config.json").exists()
@@ -288,10 +300,10 @@ def load_shipped(env: str) -> TrainedLatentModel:
     return load_bundle(path, env_id=short)
 
 
-def _short_env(env_id: str) -> str:
+def short_env(env_id: str) -> str:
     """'elast/BlockS-v0' -> 'BlockS'."""
     return env_id.split("/")[-1].rsplit("-v", 1)[0]
 
 
-def _same_env(a: str, b: str) -> bool:
-    return _short_env(a).lower() == _short_env(b).lower()
+def same_env(a: str, b: str) -> bool:
+    return short_env(a).lower() == short_env(b).lower()

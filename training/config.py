@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 __all__ = [
     "EncoderCfg", "EnsembleCfg", "DensityCfg", "PolicyCfg", "VAECfg", "ContextAECfg",
     "TrainCfg", "profile", "GCBCCfg", "VisualGCBCCfg", "BASELINE_KINDS", "baseline_profile",
+    "ProposalCfg", "proposal_profile",
 ]
 
 
@@ -282,3 +283,37 @@ def baseline_profile(name: str, kind: str) -> GCBCCfg | VisualGCBCCfg:
                        lr=train.policy.lr)
     return VisualGCBCCfg(batch_size=train.encoder.batch_size,
                          iterations=train.encoder.iterations, lr=train.encoder.lr)
+
+
+# --- the learned action proposal (ELAST's expansion actions) -----------------------------
+
+
+@dataclass(frozen=True)
+class ProposalCfg:
+    """The action proposal (``training.proposal``): mixture density networks p(a | z[, c])
+    and p(a | z, z_goal[, c]) over the data's actions, by maximum likelihood on a bundle's
+    frozen latents; goals z_goal = z_{t+k}, k ~ U{1..T-t}, as for GCBC."""
+
+    #: hidden layers of each net; the size of the policy's, so a batch of samples costs
+    #: about one ensemble member's forward pass.
+    hidden: tuple[int, ...] = (64, 64, 64)
+    #: Gaussian components. Too few: a data policy with several modes (press, hold, lift)
+    #: is blurred into the space between them; too many: more output per sample, no gain.
+    components: int = 8
+    #: floor of a component's log standard deviation in the normalised action box
+    #: [-1, 1]: saturated data actions (exactly at a bound) would otherwise drive it to
+    #: -inf and the likelihood to +inf.
+    min_log_std: float = -5.0
+    batch_size: int = 256
+    #: an MLP iteration costs about a millisecond here: 20000 are 20-40 s.
+    iterations: int = 20000
+    lr: float = 1e-3
+
+
+def proposal_profile(name: str) -> ProposalCfg:
+    """The ``quick``, ``paper`` (or test-only ``tiny``) action-proposal config."""
+    if name == "tiny":
+        return ProposalCfg(iterations=300, batch_size=64)
+    if name not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
+    return ProposalCfg(iterations=20000 if name == "quick" else 100_000)

@@ -20,11 +20,11 @@ import torch
 
 from training.bundle import (
     BundleError,
-    _sha256,
     build_modules,
     check_sealed,
     read_json_object,
     runtime_from_modules,
+    sha256_file,
     write_bundle,
 )
 from training.config import TrainCfg
@@ -316,7 +316,7 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
     if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
         raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
                           f"({conf['env_id']}); pass a bundle of this dataset")
-    if _sha256(src / "weights.pt") != conf["weights_sha256"]:
+    if sha256_file(src / "weights.pt") != conf["weights_sha256"]:
         raise BundleError(f"--reuse-representation {src}: weights.pt does not match its "
                           "config.json (checksum)")
     state = torch.load(src / "weights.pt", weights_only=True)

@@ -15,7 +15,8 @@ import torch
 
 from training.models import encoder_input
 
-__all__ = ["ModelCalibration", "TrainedLatentModel", "NumpyMLP", "NumpyEnsemble"]
+__all__ = ["ModelCalibration", "TrainedLatentModel", "NumpyMLP", "NumpyEnsemble", "check_batch",
+           "check_images", "check_out"]
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ class NumpyEnsemble:
         return self.vjp_from(self.forward_for_vjp(x)[1], g, members)
 
 
-def _check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
+def check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
     x = np.asarray(x)
     if x.ndim != 2 or x.shape[1] != dim:
         raise ValueError(f"{name} must have shape (B, {dim}), got {x.shape}")
@@ -138,7 +139,7 @@ def _check_batch(name: str, x: np.ndarray, dim: int) -> np.ndarray:
     return x
 
 
-def _check_out(name: str, y: np.ndarray) -> np.ndarray:
+def check_out(name: str, y: np.ndarray) -> np.ndarray:
     if not np.isfinite(y).all():
         raise FloatingPointError(
             f"the model's {name} produced NaN or inf from finite inputs; the bundle's "
@@ -161,7 +162,8 @@ class TrainedLatentModel:
                  context_normaliser: torch.nn.Module | None = None,
                  context_vector: np.ndarray | None = None, context_image: np.ndarray | None = None,
                  encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None,
-                 encoder_context: str = "concat", glimpse: torch.nn.Module | None = None):
+                 encoder_context: str = "concat", glimpse: torch.nn.Module | None = None,
+                 proposal=None):
         self.env_id = env_id
         self.encoder_kind = encoder_kind
         self.encoder_context = encoder_context
@@ -184,6 +186,14 @@ class TrainedLatentModel:
         self._members = member_subset
         self.n_members = len(member_subset) if member_subset else ensemble.n_members
         self.calibration = calibration
+        # the learned action proposal (``training.proposal``; None: the bundle has none),
+        # reading this model's bound context vector
+        self._proposal = proposal
+        #: why a proposal stored with the bundle did not load (None: none was stored, or
+        #: it loaded)
+        self.action_proposal_error: str | None = None
+        self.action_proposal = (None if proposal is None or (self.has_context and self._c is None)
+                                else proposal.with_context(self._c))
 
     # --- context --------------------------------------------------------------------
     @property
@@ -201,7 +211,7 @@ class TrainedLatentModel:
         if context_image is None:
             raise ValueError(f"the model for {self.env_id} needs a context image (the scene "
                              "without the agent): call bind_context(env.unwrapped.context_image())")
-        img = _check_images(np.asarray(context_image)[None])
+        img = check_images(np.asarray(context_image)[None])
         with torch.no_grad():
             c = self._ctx_ae(self._ctx_norm(torch.from_numpy(img))).numpy()[0]
         return self._replace(context_vector=c.astype(np.float32), context_image=img[0])
@@ -209,6 +219,11 @@ class TrainedLatentModel:
     def single_member(self, member: int = 0) -> "TrainedLatentModel":
         """The same model with one dynamics member (appendix D.3 ablation)."""
         return self._replace(member_subset=(member,))
+
+    def with_proposal(self, proposal) -> "TrainedLatentModel":
+        """The same model offering ``proposal`` (a ``MixtureProposal``) as its
+        ``action_proposal``."""
+        return self._replace(proposal=proposal)
 
     def _replace(self, **kw) -> "TrainedLatentModel":
         args = dict(env_id=self.env_id, encoder=self._encoder, normaliser=self._norm,
@@ -219,7 +234,8 @@ class TrainedLatentModel:
                     context_normaliser=self._ctx_norm, context_vector=self._c,
                     context_image=self._ctx_image, encoder_kind=self.encoder_kind,
                     encoder_context=self.encoder_context,
-                    member_subset=self._members, glimpse=self._glimpse)
+                    member_subset=self._members, glimpse=self._glimpse,
+                    proposal=self._proposal)
         args.update(kw)
         return TrainedLatentModel(**args)
 
@@ -246,7 +262,7 @@ class TrainedLatentModel:
     def encode(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
         """images: (B, 64, 64, 3) uint8 -> (B, D) float32."""
         self._need_context()
-        images = _check_images(images)
+        images = check_images(images)
         out = []
         with torch.no_grad():
             for i in range(0, len(images), batch_size):
@@ -258,12 +274,12 @@ class TrainedLatentModel:
                 out.append(self._encoder(x).numpy())
         z = np.concatenate(out).astype(np.float32) if out else np.zeros((0, self.latent_dim),
                                                                           np.float32)
-        return _check_out("encoder", z)
+        return check_out("encoder", z)
 
     def _dynamics_inputs(self, z: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._need_context()
-        z = _check_batch("z", z, self.latent_dim)
-        a = _check_batch("a", a, self.action_dim)
+        z = check_batch("z", z, self.latent_dim)
+        a = check_batch("a", a, self.action_dim)
         if len(z) != len(a):
             raise ValueError(f"z and a batch sizes differ: {len(z)} vs {len(a)}")
         return z, a
@@ -273,7 +289,7 @@ class TrainedLatentModel:
         if self._members is not None:
             out = out[list(self._members)]
         out += z
-        return _check_out("dynamics ensemble", out)
+        return check_out("dynamics ensemble", out)
 
     def _split_vjp(self, g: np.ndarray, gx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nets' input gradient -> (gz, ga) of z + mean f_m(z, a)."""
@@ -289,7 +305,7 @@ class TrainedLatentModel:
         """Ensemble-mean rollouts: z0 (B, D), actions (B, H, A) -> (B, H + 1, D), in one
         call (CEM's hot loop: no per-step checks or Python round trips)."""
         self._need_context()
-        z0 = _check_batch("z0", z0, self.latent_dim)
+        z0 = check_batch("z0", z0, self.latent_dim)
         actions = np.asarray(actions, np.float32)
         if actions.ndim != 3 or actions.shape[0] != len(z0) or actions.shape[2] != self.action_dim:
             raise ValueError(f"actions must have shape ({len(z0)}, H, {self.action_dim}), "
@@ -304,15 +320,15 @@ class TrainedLatentModel:
             if self._members is not None:
                 y = y[list(self._members)]
             out[:, t + 1] = out[:, t] + y.mean(0)
-        return _check_out("dynamics ensemble", out)
+        return check_out("dynamics ensemble", out)
 
     def predict_mean_vjp(self, z: np.ndarray, a: np.ndarray,
                          g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """g (B, D) . d mean_m(z + f_m(z, a)) / d(z, a) -> (gz (B, D), ga (B, A))."""
         self._need_context()
-        z = _check_batch("z", z, self.latent_dim)
-        a = _check_batch("a", a, self.action_dim)
-        g = _check_batch("g", g, self.latent_dim)
+        z = check_batch("z", z, self.latent_dim)
+        a = check_batch("a", a, self.action_dim)
+        g = check_batch("g", g, self.latent_dim)
         if not len(z) == len(a) == len(g):
             raise ValueError(f"z, a and g batch sizes differ: {len(z)}, {len(a)}, {len(g)}")
         return self._split_vjp(g, self._ensemble.mean_vjp(self._with_c(z, a), g, self._members))
@@ -328,7 +344,7 @@ class TrainedLatentModel:
         out = self._next_latents(offsets, z)
 
         def vjp(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            g = _check_batch("g", g, self.latent_dim)
+            g = check_batch("g", g, self.latent_dim)
             if len(g) != len(z):
                 raise ValueError(f"g must have one row per transition: {len(z)}, got {len(g)}")
             return self._split_vjp(g, self._ensemble.vjp_from(slopes, g, self._members))
@@ -338,28 +354,28 @@ class TrainedLatentModel:
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         """(B,) log p(z'|z) up to a constant: NCE logit + log p_n(z'|z)."""
         self._need_context()
-        z = _check_batch("z", z, self.latent_dim)
-        z_next = _check_batch("z_next", z_next, self.latent_dim)
+        z = check_batch("z", z, self.latent_dim)
+        z_next = check_batch("z_next", z_next, self.latent_dim)
         d = z_next - z
         logit = self._density(self._with_c(z, d))[:, 0]
         u = (d - self._step_mean) / self._noise_std
         log_q = self._log_norm - 0.5 * np.einsum("ij,ij->i", u, u)
-        return _check_out("density model", (logit + log_q).astype(np.float32))
+        return check_out("density model", (logit + log_q).astype(np.float32))
 
     def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         """(B, A) policy action for z -> z_next, clipped to the action bounds."""
         self._need_context()
-        z = _check_batch("z", z, self.latent_dim)
-        z_next = _check_batch("z_next", z_next, self.latent_dim)
+        z = check_batch("z", z, self.latent_dim)
+        z_next = check_batch("z_next", z_next, self.latent_dim)
         a = self._policy(self._with_c(z, z_next - z))
-        return _check_out("policy", np.clip(a, self.action_low, self.action_high))
+        return check_out("policy", np.clip(a, self.action_low, self.action_high))
 
     def predictive_variance(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
         """(B,) ensemble variance of the transition, mean over latent dimensions."""
         return self.predict(z, a).var(0).mean(-1)
 
 
-def _check_images(images: np.ndarray, name: str = "images") -> np.ndarray:
+def check_images(images: np.ndarray, name: str = "images") -> np.ndarray:
     images = np.asarray(images)
     if images.ndim == 3:
         raise ValueError(f"{name} must be a batch (B, 64, 64, 3); got one image "

@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from elast_ompl.baselines.rollout import rollout_mean
+from elast_ompl.baselines.rollout import predict_mean, rollout_mean
+from elast_ompl.planner.actions import noise_dim, proposal_of
+from elast_ompl.planner.cfg import ACTION_SAMPLERS
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.protocols import Calibration, LatentModel
@@ -44,6 +46,12 @@ class CEMCfg:
         n_replan: environment steps executed from a plan before replanning (C.1: 25).
         goal_radius: a rollout state this close to z_goal counts as reaching it (None:
             r_neigh); it decides only whether the plan is reported exact.
+        action_sampler: "uniform" (the paper's): the first population is the Gaussian
+            above. "learned" / "learned_goal": the first population is rolled out with the
+            model's action proposal (``ElastCfg.action_sampler``; each action drawn given the
+            rollout's current latent, and the goal for learned_goal), so CEM starts from
+            the data's actions; the later iterations refit a Gaussian to the elites as
+            usual. The warm-start mean still competes.
         seed: seed of the sampler; replan k uses seed + k.
     """
 
@@ -56,6 +64,7 @@ class CEMCfg:
     warm_start: bool = True
     n_replan: int = 25
     goal_radius: float | None = None
+    action_sampler: str = "uniform"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -68,6 +77,9 @@ class CEMCfg:
                              f"candidates ({self.candidates})")
         if not (self.init_std > 0 and self.min_std >= 0):
             raise ValueError("invalid CEMCfg: init_std must be > 0 and min_std >= 0")
+        if self.action_sampler not in ACTION_SAMPLERS:
+            raise ValueError(f"invalid CEMCfg: action_sampler must be one of "
+                             f"{ACTION_SAMPLERS}, got {self.action_sampler!r}")
 
     def replace(self, **changes) -> CEMCfg:
         return dataclasses.replace(self, **changes)
@@ -100,11 +112,19 @@ def cem_plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
         mean = np.clip(np.asarray(init_mean, np.float32).reshape(h, a_dim), low, high)
     std = np.broadcast_to(cfg.init_std * half, (h, a_dim)).astype(np.float32)
     floor = (cfg.min_std * half).astype(np.float32)
-    for _ in range(cfg.iterations):
-        acts = mean + std * rng.standard_normal((k, h, a_dim), dtype=np.float32)
-        acts[0] = mean  # the current mean competes too
-        np.clip(acts, low, high, out=acts)
-        zs = rollout_mean(model, z_start, acts)
+    proposal = proposal_of(model, cfg.action_sampler)
+    for it in range(cfg.iterations):
+        if it == 0 and proposal is not None:
+            acts, zs = _proposal_population(model, proposal, z_start, k, h, rng,
+                                            z_goal if cfg.action_sampler == "learned_goal"
+                                            else None)
+            acts[0] = mean
+            zs[0] = rollout_mean(model, z_start, mean[None])[0]
+        else:
+            acts = mean + std * rng.standard_normal((k, h, a_dim), dtype=np.float32)
+            acts[0] = mean  # the current mean competes too
+            np.clip(acts, low, high, out=acts)
+            zs = rollout_mean(model, z_start, acts)
         cost = np.linalg.norm(zs[:, 1:] - z_goal, axis=-1).sum(1)
         elites = acts[np.argpartition(cost, cfg.elite)[:cfg.elite]]
         mean = elites.mean(0)
@@ -124,3 +144,18 @@ def cem_plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
         message="" if exact else f"the best rollout ends {dist.min():.3g} from z_goal "
                                  f"(goal radius {radius:.3g})",
         replay_error=np.zeros(h, np.float32))
+
+
+def _proposal_population(model: LatentModel, proposal, z_start: np.ndarray, k: int, h: int,
+                         rng: np.random.Generator, z_goal: np.ndarray | None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """k closed-loop rollouts of the action proposal: actions (k, h, A), latents
+    (k, h + 1, D); each action drawn given the rollout's current latent."""
+    d, a_dim = int(model.latent_dim), int(model.action_dim)
+    zs = np.empty((k, h + 1, d), np.float32)
+    acts = np.empty((k, h, a_dim), np.float32)
+    zs[:, 0] = z_start
+    for t in range(h):
+        acts[:, t] = proposal.transform(zs[:, t], rng.random((k, noise_dim(a_dim))), z_goal)
+        zs[:, t + 1] = predict_mean(model, zs[:, t], acts[:, t])
+    return acts, zs

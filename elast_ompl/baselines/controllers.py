@@ -23,7 +23,14 @@ import numpy as np
 from elast_ompl.baselines.cem import CEMCfg, cem_plan
 from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan
 from elast_ompl.feedback import FeedbackModel
-from elast_ompl.mpc import EpisodeResult, MPCCfg, _encode, _observe, _Trajectory, check_image
+from elast_ompl.mpc import (
+    EpisodeResult,
+    MPCCfg,
+    Trajectory,
+    check_image,
+    encode_image,
+    observe_step,
+)
 from elast_ompl.planner.result import PlanResult
 from elast_ompl.protocols import LatentModel
 
@@ -128,7 +135,7 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
     if feedback:
         model = FeedbackModel(model, cfg.feedback, stay_put=True)  # CEM does not test density
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
-    z_goal = _encode(model, goal_image, "goal_image")
+    z_goal = encode_image(model, goal_image, "goal_image")
     controller.reset()
     if initial_observation is None:
         obs, info = env.reset(seed=cfg.seed, options=reset_options)
@@ -136,7 +143,7 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
         obs, info = initial_observation, {}
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=controller.name)
-    traj = _Trajectory(model, obs, cfg.keep_observations)
+    traj = Trajectory(model, obs, cfg.keep_observations)
     plan, pos = None, 0
     end_reason = "success" if res.success else ""
     while not end_reason:
@@ -164,6 +171,6 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
         a = np.clip(a, low, high)
         z_now = traj.latents[-1]
         obs, end_reason = traj.step(env, a, res)
-        if feedback and not end_reason and _observe(model, z_now, a, traj.latents[-1], res):
+        if feedback and not end_reason and observe_step(model, z_now, a, traj.latents[-1], res):
             plan = None  # replan on the corrected model
     return traj.finish(res, end_reason, low.shape[0])

@@ -11,10 +11,11 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-__all__ = ["PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
+__all__ = ["ACTION_SAMPLERS", "PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
 
 TAU_T_CHOICES = (1, 2, 3, 5)
 TAU_E_CHOICES = (95, 98, 99)
+ACTION_SAMPLERS = ("uniform", "learned", "learned_goal")
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,17 @@ class ElastCfg:
             spans at least 3 grid cells (at least 2). Too large: up to 3**(index_dims-1)
             cell ranges per query. Too small: many false candidates per cell when the
             latent manifold has more dimensions than the grid.
+        action_sampler: where an expansion's action comes from. "uniform": uniformly from
+            the action box (the paper's). "learned": the model's action proposal, a
+            mixture density over the data's actions given the latent state (issue-tracked
+            future work of appendix D.10; docs/PLANNER.md "Learned action proposals");
+            "learned_goal": the same given the state and the latent goal. A model without
+            a proposal refuses the learned ones. Uniform wastes expansions where the useful
+            actions are a thin set (closing a gripper on a handle); learned ones can stop
+            exploring where the data never went, hence ``proposal_uniform_fraction``.
+        proposal_uniform_fraction: with a learned sampler, each expansion still draws its
+            action uniformly with this probability, so the tree keeps exploring. 1.0 is
+            uniform; 0.0 learned only.
         seed: seed of the planner's own random generator. Same seed, same model and same
             number of completed iterations: the same plan. The stock planners built by
             name in a LatentProblem are seeded from it too (``seed_ompl``).
@@ -111,6 +123,8 @@ class ElastCfg:
     single_model: bool = False
     rewire: bool = True
     index_dims: int = 4
+    action_sampler: str = "uniform"
+    proposal_uniform_fraction: float = 0.2
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -142,6 +156,12 @@ class ElastCfg:
                             f"{self.edge_replay_tol!r}")
         if int(self.batch_size) != self.batch_size or self.batch_size < 1:
             problems.append(f"batch_size must be a positive integer, got {self.batch_size!r}")
+        if self.action_sampler not in ACTION_SAMPLERS:
+            problems.append(f"action_sampler must be one of {ACTION_SAMPLERS}, got "
+                            f"{self.action_sampler!r}")
+        if not 0.0 <= self.proposal_uniform_fraction <= 1.0:
+            problems.append(f"proposal_uniform_fraction must lie in [0, 1], got "
+                            f"{self.proposal_uniform_fraction!r}")
         if self.index_dims not in range(7):
             problems.append(f"index_dims must be 0..6, got {self.index_dims!r}")
         if problems:

@@ -10,6 +10,9 @@ of ``cfg.n_iter`` iterations (it stops earlier when ``ptc`` fires, or once the p
 the straight-line lower bound); ``clear`` drops the last tree. The k-th solve of an
 instance is seeded ``cfg.seed + k`` (``vary_seed``), so Benchmark runs are independent.
 
+With a learned ``cfg.action_sampler`` the problem's control space is the proposal's noise
+box (``planner/actions.py``, ``ProposalControls``) and the path is written in it.
+
 Deliberately not overridden: ``getPlannerData`` (a Python override crashes the process
 under ``ompl.tools.Benchmark`` in ompl 2.0.1). The tree is available as numpy arrays from
 ``tree_arrays()``, and the whole query from ``last_result``.
@@ -160,6 +163,13 @@ class ELAST(ob.Planner):
         return z_start, z_goal, radius, None
 
     def _add_solution(self, result: PlanResult) -> None:
-        path = arrays_to_path(self.getSpaceInformation(), result.latents, result.actions)
+        controls = result.actions
+        if self._search is not None and self._search.controls is not None and (
+                self.getSpaceInformation().getControlSpace().getDimension()
+                == self._search.controls.dim):
+            # the problem's controls are the proposal's noise (``ProposalControls``): write
+            # the path in them, so re-propagating it gives the same actions
+            controls = self._search.controls.noise(result.latents[:-1], result.actions)
+        path = arrays_to_path(self.getSpaceInformation(), result.latents, controls)
         self.getProblemDefinition().addSolutionPath(
             path, not result.exact, float(result.goal_distance), self.getName())

@@ -76,18 +76,18 @@ _E = np.zeros(0, np.int64)
 _EF = np.zeros(0, np.float32)
 
 
-def _nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``mask.nonzero()`` of a C-contiguous 2-D mask (the same pairs, in the same row-major
     order; flat nonzero and divmod are several times faster than 2-D nonzero)."""
     return np.divmod(mask.ravel().nonzero()[0], mask.shape[1])
 
 try:  # np.einsum without its Python dispatch (the same C routine, the same results)
-    from numpy._core.multiarray import c_einsum as _einsum
+    from numpy._core.multiarray import c_einsum as c_einsum
 except ImportError:  # numpy < 2
     try:
-        from numpy.core.multiarray import c_einsum as _einsum
+        from numpy.core.multiarray import c_einsum as c_einsum
     except ImportError:
-        _einsum = np.einsum
+        c_einsum = np.einsum
 
 
 class RadiusIndex:
@@ -170,7 +170,7 @@ class RadiusIndex:
             self._aug = grown
         pc = points[lo:n_total] - self._centre
         self._aug[:d, lo:n_total] = pc.T
-        sq = _einsum("ij,ij->i", pc, pc)
+        sq = c_einsum("ij,ij->i", pc, pc)
         np.multiply(sq, -0.5, out=self._aug[d, lo:n_total])
         m = float(sq.max())
         if m > self._max_sq:
@@ -315,7 +315,7 @@ class RadiusIndex:
             self._qa = np.ones((max(nq, 64), d + 1), np.float32)
         qa = self._qa[:nq]
         qc = np.subtract(q, self._centre, out=qa[:, :d])
-        sq = _einsum("ij,ij->i", qc, qc)
+        sq = c_einsum("ij,ij->i", qc, qc)
         n = self.n
         if nq * n * (d + 1) <= _BLAS_SINGLE_MNK or _blas_is_single_threaded():
             g = qa @ self._aug[:, :n]
@@ -336,7 +336,7 @@ class RadiusIndex:
                r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact float32 distances of candidate pairs (q[o], points[ids]); those <= r."""
         diff = points.take(ids, 0) - q.take(o, 0)
-        d2 = _einsum("ij,ij->i", diff, diff)
+        d2 = c_einsum("ij,ij->i", diff, diff)
         keep = (d2 <= r * r).nonzero()[0]
         return o.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
 
@@ -344,7 +344,7 @@ class RadiusIndex:
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         half, g, tol = self._screen(q)
         # candidates: |q - p|^2 <= r^2 + tol
-        o, ids = _nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
+        o, ids = nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
         return self._exact(points, q, o, ids, r)
 
     def _dense_discard(self, points: np.ndarray, q: np.ndarray, r_close: float, r: float
@@ -362,9 +362,9 @@ class RadiusIndex:
         if rest.size < nq:
             g, half, q = g.take(rest, 0), half.take(rest), q.take(rest, 0)
         # candidates: |q - p|^2 <= r^2 + tol; then exact float32 distances
-        o, ids = _nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
+        o, ids = nonzero2(g >= (half - 0.5 * (r * r + tol))[:, None])
         diff = points.take(ids, 0) - q.take(o, 0)
-        d2 = _einsum("ij,ij->i", diff, diff)
+        d2 = c_einsum("ij,ij->i", diff, diff)
         keep = (d2 <= r * r).nonzero()[0]
         o, ids, dist = o.take(keep), ids.take(keep), np.sqrt(d2.take(keep))
         near = dist < r_close  # in the tolerance band, and within r_close after all
@@ -389,7 +389,7 @@ class RadiusIndex:
             m = np.einsum("ij,ij->i", dp, dp) <= r * r * (1 + 1e-5) + 1e-12
             owner, ids = owner[m], ids[m]
         diff = points[ids] - q[owner]
-        d2 = _einsum("ij,ij->i", diff, diff)
+        d2 = c_einsum("ij,ij->i", diff, diff)
         keep = np.flatnonzero(d2 <= r * r)
         if n_cand:
             self._selectivity = 0.8 * self._selectivity + 0.2 * keep.size / n_cand

@@ -9,7 +9,8 @@ states across the OMPL boundary around it. One iteration of the paper's loop
 runs here for ``batch_size`` candidates at a time (``step``):
 
 1. ``select_node``: B nodes from the tree as it was before the batch;
-2. ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction);
+2. ``sample_actions`` (uniform, or the learned proposal: ``planner/actions.py``), then
+   ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction);
 3. ``discard_close``: one index call against the tree (``RadiusIndex.query_discard``):
    candidates within r_discard of a node are dropped, and only the others (about 1 in 8
    on BlockS) get their neighbour lists within r_neigh;
@@ -37,8 +38,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from elast_ompl.planner.actions import ProposalControls
 from elast_ompl.planner.cfg import ElastCfg
-from elast_ompl.planner.neighbors import RadiusIndex, _einsum, _nonzero2
+from elast_ompl.planner.neighbors import RadiusIndex, c_einsum, nonzero2
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.rewire import choose_parent, rewire, screen_masks
 from elast_ompl.planner.selection import NodeSelector
@@ -65,7 +67,7 @@ Termination = Callable[[], bool] | float | None
 SAME_STATE_ATOL = 1e-6
 
 
-def _as_latent(name: str, z: np.ndarray, dim: int) -> np.ndarray:
+def as_latent(name: str, z: np.ndarray, dim: int) -> np.ndarray:
     arr = np.asarray(z, dtype=np.float32)
     if arr.shape != (dim,):
         raise ValueError(f"{name} must be a ({dim},) latent vector, got shape {arr.shape}")
@@ -121,8 +123,8 @@ class ElastSearch:
         self.checker = TransitionChecker(model, cfg, validity)
         ck = self.checker
         self.dim, self.action_dim = ck.dim, ck.action_dim
-        self.z_start = _as_latent("z_start", z_start, self.dim)
-        self.z_goal = _as_latent("z_goal", z_goal, self.dim)
+        self.z_start = as_latent("z_start", z_start, self.dim)
+        self.z_goal = as_latent("z_goal", z_goal, self.dim)
         d_avg = float(ck.cal.d_avg)
         if not d_avg > 0:
             raise ValueError(f"the model's calibration has d_avg = {d_avg}; it must be > 0")
@@ -136,6 +138,8 @@ class ElastSearch:
         # values, without uniform's per-call broadcasting overhead
         self._act_low = ck.action_low.astype(np.float64)
         self._act_range = ck.action_high.astype(np.float64) - self._act_low
+        # the learned action proposal (None: the paper's uniform actions)
+        self.controls = ProposalControls.for_cfg(model, cfg, self.z_goal)
         cap = min(int(cfg.n_iter) + 1, 4096)
         self.tree = Tree(self.dim, self.action_dim, capacity=cap)
         self.selector = NodeSelector(self.z_goal, cfg.p_uniform, cfg.p_sparse, cfg.p_goal, cap)
@@ -179,8 +183,7 @@ class ElastSearch:
         """One batch of ``b`` candidate expansions."""
         n0 = self.tree.n
         parents = self.select_node(b)
-        u = self.rng.random((b, self.action_dim))  # = rng.uniform(low, high, (b, A))
-        actions = (self._act_low + self._act_range * u).astype(np.float32)
+        actions = self.sample_actions(parents)
         z_new, ok = self.expand(parents, actions)
         self.n_iter_done += b
         cand, near = self.discard_close(z_new, ok)
@@ -195,6 +198,15 @@ class ElastSearch:
     def select_node(self, b: int) -> np.ndarray:
         """Step 1: b nodes by the uniform / sparse / goal-closest mixture."""
         return self.selector.select_nodes(self.rng, b)
+
+    def sample_actions(self, parents: np.ndarray) -> np.ndarray:
+        """Step 2a: one action per selected node, uniform in the action box (the paper's)
+        or from the learned proposal mixed with uniform draws (``cfg.action_sampler``)."""
+        if self.controls is None:
+            u = self.rng.random((parents.shape[0], self.action_dim))  # = rng.uniform(...)
+            return (self._act_low + self._act_range * u).astype(np.float32)
+        noise = self.rng.random((parents.shape[0], self.controls.dim))
+        return self.controls.actions(self.tree.states.take(parents, 0), noise)
 
     def expand(self, parents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps 2-3a: propagate with the ensemble mean; reject out-of-bounds and
@@ -269,13 +281,13 @@ class ElastSearch:
         zs = z_new.take(cand, 0).astype(np.float64)
         if s <= 32:  # squared distances in float64 from the differences (s*s*D values)
             diff = zs[:, None, :] - zs[None, :, :]
-            d2 = _einsum("ijk,ijk->ij", diff, diff)
+            d2 = c_einsum("ijk,ijk->ij", diff, diff)
         else:  # expanded, centred so that it stays precise; small: single-threaded BLAS
             zs -= np.add.reduce(zs, axis=0) / s
-            sq = _einsum("ij,ij->i", zs, zs)
+            sq = c_einsum("ij,ij->i", zs, zs)
             d2 = sq[:, None] + sq[None, :] - 2.0 * (zs @ zs.T)
         low = self._strict_lower[:s, :s]
-        ci, cj = _nonzero2((d2 < self.r_discard ** 2) & low)
+        ci, cj = nonzero2((d2 < self.r_discard ** 2) & low)
         if ci.size:
             # row-major pairs (i, j < i): candidate i goes if an earlier kept j is close
             keep_l = [True] * s
@@ -313,9 +325,9 @@ class ElastSearch:
             tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
         states = tree.states
         diff = zk - states.take(exp_parent, 0)
-        d_exp = np.sqrt(_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        d_exp = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         diff = zk - self.z_goal
-        d_goal = np.sqrt(_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        d_goal = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         near_goal = (d_goal <= self.goal_radius).nonzero()[0]
         n_goal = near_goal.size
         cp = rw = _E

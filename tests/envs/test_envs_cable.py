@@ -181,6 +181,11 @@ def test_case_geometry(made, tasks, name):
             assert posts[0, 1] > 0 > posts[1, 1]
             assert homotopy_word(np.vstack([t.start_nodes, t.goal_nodes[-1:]]), posts) != \
                 homotopy_word(t.goal_nodes, posts)
+    # the batched form `elast diagnose` ranks latent distances against
+    S = np.stack([t.start for t in tasks[name]])
+    G = np.stack([t.goal for t in tasks[name]])
+    np.testing.assert_allclose(u.state_distances(S, G),
+                               [u.distance(a, b) for a, b in zip(S, G)])
 
 
 def test_homotopy_word_and_lay_curve():

@@ -57,6 +57,12 @@ def test_spaces_info_and_task(made, tasks, name):
     np.testing.assert_allclose(info["state"], task.start, atol=1e-6)
     assert info["success"] is False
     np.testing.assert_array_equal(info["goal"], task.goal)
+    # `elast diagnose`'s state distance: hand and moving objects, not the gripper opening
+    d = u.state_distances(task.start[None], task.goal[None])
+    assert d.shape == (1,) and d[0] > 0.01
+    moved = task.start.copy()
+    moved[3] += 1.0
+    assert u.state_distances(task.start, moved) == 0.0
     # start and objects inside the declared ranges
     lo, hi = (np.asarray(b) for b in u.hand_box)
     olo, ohi = u.objects_range

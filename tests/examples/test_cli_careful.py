@@ -39,6 +39,10 @@ REFUSALS = [
     (["report", "--methods", "elastt", "--write-only"], 2, "--methods elastt: not in the grid"),
     (["report", "--seeds", "0,9", "--write-only"], 2, "the grid's training seeds are"),
     (["evaluate", "NoSuchEnv"], 2, "unknown environment 'NoSuchEnv'"),
+    (["evaluate", "BlockS", "--planner", "gcbc", "--action-sampler", "learned"], 2,
+     "samples no actions"),
+    (["evaluate", "BlockS", "--action-sampler", "thin"], 2, "--action-sampler: invalid choice"),
+    (["evaluate", "BlockS", "--proposal-uniform-fraction", "1.5"], 2, "must lie in [0, 1]"),
 ]
 
 
@@ -112,3 +116,17 @@ def test_interrupting_a_subprocess_is_one_line(tmp_path):
 
 
 pytestmark = [pytest.mark.slow, pytest.mark.pybullet, pytest.mark.ompl]
+
+
+def test_learned_actions_without_a_proposal_are_refused_before_work(tmp_path, capsys):
+    import shutil
+    bundle = tmp_path / "BlockS"
+    shutil.copytree(ROOT / "models" / "BlockS", bundle,
+                    ignore=shutil.ignore_patterns("proposal", "baselines"))
+    out = tmp_path / "eval.json"
+    rc = main(["evaluate", "BlockS", "--model", str(bundle), "--action-sampler", "learned",
+               "--json", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.startswith("error: --action-sampler learned") and "\n" not in err
+    assert "elast train-proposal" in err and not out.exists()
+

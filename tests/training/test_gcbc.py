@@ -151,8 +151,8 @@ def test_baseline_of_another_encoder_refused(trained, tmp_path):
         v.add_(0.01)
     torch.save(state, other / "weights.pt")
     conf = json.loads((other / "config.json").read_text())
-    conf["weights_sha256"] = gcbc._sha256(other / "weights.pt")
-    from training.bundle import BUNDLE_FILES, seal_config
+    from training.bundle import BUNDLE_FILES, seal_config, sha256_file
+    conf["weights_sha256"] = sha256_file(other / "weights.pt")
     (other / "config.json").write_text(json.dumps(seal_config(other, conf, BUNDLE_FILES)))
     load_bundle(other)  # a valid bundle (as a retrain writes it) ...
     for kind in TRAINERS:
@@ -250,8 +250,9 @@ class _PositionEncoder:
 
 def test_latent_gcbc_predicts_held_out_actions(tiny_bundle, dot_data, tmp_path, monkeypatch):
     from synthetic import dot_dataset, dot_position
-    real_load = gcbc.load_bundle
-    monkeypatch.setattr(gcbc, "load_bundle",
+    import training.companions as companions
+    real_load = companions.load_bundle
+    monkeypatch.setattr(companions, "load_bundle",
                         lambda path, env_id=None: _PositionEncoder(real_load(path, env_id)))
     bundle = _copy(tiny_bundle, tmp_path)
     cfg = dataclasses.replace(baseline_profile("tiny", "gcbc"), iterations=500)
