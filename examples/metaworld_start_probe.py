@@ -1,0 +1,58 @@
+"""How far one step moves a Metaworld model's latent at the test cases' starts, against the
+data's mean step (d_avg), and what ELAST's first query does there (docs/MODELS.md, "The
+Metaworld and cable tasks").
+
+    MUJOCO_GL=egl python examples/metaworld_start_probe.py [--env Button] [--model DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import elast_ompl
+import envs
+import training
+from elast_ompl import ElastCfg
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--env", default="Button")
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--cases", default="1001,1002,1003", help="validation case seeds")
+    args = ap.parse_args()
+    model = training.load_bundle(args.model or f"models/{args.env}")
+    env = envs.make(args.env)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    print(f"d_avg {model.calibration.d_avg:.3f}")
+    try:
+        for case in (int(c) for c in args.cases.split(",")):
+            task = u.sample_task(np.random.default_rng(case), None)
+            obs, _ = env.reset(options={"task": task})
+            z = model.encode(obs[None])
+            a = rng.uniform(model.action_low, model.action_high, (16, model.action_dim))
+            a = a.astype(np.float32)
+            pred = np.linalg.norm(model.predict(np.repeat(z, 16, 0), a).mean(0) - z, axis=1)
+            true = []
+            for ai in a:
+                env.reset(options={"task": task})
+                o2, *_ = env.step(ai)
+                true.append(float(np.linalg.norm(model.encode(o2[None])[0] - z[0])))
+            zg = model.encode(task.goal_image[None])[0]
+            res = [elast_ompl.plan(model, z[0], zg, ElastCfg.for_env(args.env,
+                                                                     r_discard_scale=rd))
+                   for rd in (0.5, 0.1)]
+            print(f"case {case}: one step moves the latent {np.median(true):.3f} (model "
+                  f"{np.median(pred):.3f}); first query at r_discard 0.5 / 0.1 d_avg: "
+                  f"{res[0].n_nodes} / {res[1].n_nodes} nodes, ends {res[0].goal_distance:.2f}"
+                  f" / {res[1].goal_distance:.2f} from the goal "
+                  f"({np.linalg.norm(zg - z[0]):.2f} away)")
+    finally:
+        env.close()
+
+
+if __name__ == "__main__":
+    main()
