@@ -79,6 +79,18 @@ ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
     "learned_actions": (("BlockS-hard", "BlockAsym", "BlockParam", "BlockParam8", "Button",
                          "Drawer", "Hammer"), "learned action proposals (ours)"),
 }
+#: tasks whose ELAST row falls short, and why (measured, docs/MODELS.md); RESULTS.md says it
+SHORTFALLS: dict[str, str] = {
+    "PlanarArm": "52 % on seed 0, below the 80 % it should reach; its model resolves the "
+                 "arm's small steps poorly (one-step error 0.39 d_avg) and the executor stalls "
+                 "(docs/MODELS.md, \"The arm tasks\"). Seeds 1 and 2 are not trained yet.",
+    "Button, Drawer, Cable": "seed-0 models are trained but do not plan yet: 0, 0 and 1 of 20 "
+                             "validation cases, every plan approximate. Where the Metaworld "
+                             "hand starts, one step moves the latent a third of d_avg, so "
+                             "the tree cannot leave the start; a bigger heads' budget does not "
+                             "help Cable (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
+                             "Their test cells are run once their models plan.",
+}
 #: grid variants that plan with the bundle's learned action proposal
 SAMPLER_VARIANTS = {"learned_actions": "learned"}
 MODEL_ABLATIONS = ("vae", "vae_dyn")
@@ -525,6 +537,7 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         "validation cases\". The arm, Metaworld and cable rows use the same protocol; a cell "
         "marked not run has no stored result yet.",
         "",
+        *[f"**{task}**: {note}" + "\n" for task, note in SHORTFALLS.items()],
     ]
 
     def table(title: str, names: list[tuple[str, str]], fmt, cols=None) -> None:
