@@ -81,9 +81,11 @@ ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
 }
 #: tasks whose ELAST row falls short, and why (measured, docs/MODELS.md); RESULTS.md says it
 SHORTFALLS: dict[str, str] = {
-    "PlanarArm": "52 % on seed 0, below the 80 % it should reach; its model resolves the "
-                 "arm's small steps poorly (one-step error 0.39 d_avg) and the executor stalls "
-                 "(docs/MODELS.md, \"The arm tasks\"). Seeds 1 and 2 are not trained yet.",
+    "PlanarArm": "60 % on seed 0, below the 80 % it should reach; its latent resolves the "
+                 "arm's small steps poorly (one-step error 0.34 d_avg, with ten times the "
+                 "quick budget for the dynamics and the policy; 0.39 and 52 % before) and the "
+                 "executor stalls (docs/MODELS.md, \"The arm tasks\"). Seeds 1 and 2 are not "
+                 "trained yet.",
     "Button, Drawer, Cable": "seed-0 models are trained but do not plan yet: 0, 0 and 1 of 20 "
                              "validation cases, every plan approximate. Where the Metaworld "
                              "hand starts, one step moves the latent a third of d_avg, so "

@@ -177,7 +177,13 @@ ENV_TRAIN_OVERRIDES: dict[str, dict] = {
 
 #: Per-environment departures from the ``quick`` profile only (the ``paper`` profile's
 #: budgets are larger already). Each is measured in docs/MODELS.md.
-QUICK_OVERRIDES: dict[str, dict] = {}
+QUICK_OVERRIDES: dict[str, dict] = {
+    # PlanarArm: ten times the quick budget for the dynamics ensemble and the policy (the
+    # representation unchanged): one-step error 0.39 -> 0.34 d_avg, validation success 18
+    # -> 24 of 40 (case seeds 1000-1039; docs/MODELS.md, "The arm tasks")
+    "elast/PlanarArm-v0": {"ensemble": {"iterations": 200_000},
+                           "policy": {"iterations": 200_000}},
+}
 
 
 def profile(name: str, *, seed: int = 0, encoder_kind: str = "cpc",
