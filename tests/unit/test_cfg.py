@@ -48,3 +48,8 @@ def test_per_environment_overrides_reach_nested_configs():
     out = apply_overrides(cfg, {"policy": {"iterations": 7}, "seed": 3})
     assert out.policy.iterations == 7 and out.policy.hidden == cfg.policy.hidden
     assert out.seed == 3 and cfg.policy.iterations != 7
+    # PlanarArm's quick-only budget for the dynamics and the policy (QUICK_OVERRIDES)
+    assert cfg.ensemble.iterations == cfg.policy.iterations == 200_000
+    assert cfg.density.iterations == profile("quick").density.iterations
+    paper = profile("paper", env_id="elast/PlanarArm-v0", use_context=True)
+    assert paper.ensemble.iterations == 500_000 and paper.encoder_context == "difference"
