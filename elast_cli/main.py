@@ -212,33 +212,27 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
-    q = sub.add_parser("train-proposal", help="train the learned action proposal beside a "
-                       "model bundle (ELAST's --action-sampler learned)")
-    q.add_argument("env")
-    q.add_argument("--data", required=True,
-                   help="the bundle's dataset directory (elast collect), or minari:<id>")
-    q.add_argument("--model", required=True,
-                   help="the bundle; the proposal is stored in BUNDLE/proposal")
-    q.add_argument("--seed", type=non_negative, default=0)
-    q.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    q.add_argument("--threads", type=count, default=None)
-    q.add_argument("--overwrite", action="store_true")
-    q.add_argument("--quiet", action="store_true")
-    q.set_defaults(func=cmd_train_proposal)
+    def companion(name: str, help_: str, where: str, func) -> argparse.ArgumentParser:
+        """A model trained beside a bundle: its env, data, bundle and training flags."""
+        c = sub.add_parser(name, help=help_)
+        c.add_argument("env")
+        c.add_argument("--data", required=True,
+                       help="the bundle's dataset directory (elast collect), or minari:<id>")
+        c.add_argument("--model", required=True, help=f"the bundle; stored in {where}")
+        c.add_argument("--seed", type=non_negative, default=0)
+        c.add_argument("--profile", choices=["quick", "paper"], default="quick")
+        c.add_argument("--threads", type=count, default=None)
+        c.add_argument("--overwrite", action="store_true")
+        c.add_argument("--quiet", action="store_true")
+        c.set_defaults(func=func)
+        return c
 
-    b = sub.add_parser("train-baseline", help="train a GCBC baseline beside a model bundle "
-                       "(appendix C.3 on its latents, C.7 on images)")
-    b.add_argument("env")
-    b.add_argument("--data", required=True)
-    b.add_argument("--model", required=True,
-                   help="the bundle; the baseline is stored in BUNDLE/baselines/KIND")
+    companion("train-proposal", "train the learned action proposal beside a model bundle "
+              "(ELAST's --action-sampler learned)", "BUNDLE/proposal", cmd_train_proposal)
+    b = companion("train-baseline", "train a GCBC baseline beside a model bundle (appendix "
+                  "C.3 on its latents, C.7 on images)", "BUNDLE/baselines/KIND",
+                  cmd_train_baseline)
     b.add_argument("--kind", choices=["gcbc", "visual_gcbc"], required=True)
-    b.add_argument("--seed", type=non_negative, default=0)
-    b.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    b.add_argument("--threads", type=count, default=None)
-    b.add_argument("--overwrite", action="store_true")
-    b.add_argument("--quiet", action="store_true")
-    b.set_defaults(func=cmd_train_baseline)
 
     x = sub.add_parser("export-minari", help="write a dataset as a Minari dataset "
                        "(optional: pip install minari h5py)")

@@ -293,6 +293,8 @@ class ThinActionModel(FakeLatentModel):
     actions, not uniform ones), so d_avg is the length of a real move."""
 
     GRIP_BAND = (0.75, 0.85)
+    #: a query 1.5 apart on the wall's left side (start, goal positions)
+    QUERY = ((-0.8, -0.8), (-0.8, 0.7))
 
     def __init__(self, latent_dim: int = 16, n_members: int = 3,
                  world: PointMassWorld = PointMassWorld(), n_calibration: int = 20000,
@@ -301,6 +303,11 @@ class ThinActionModel(FakeLatentModel):
         self.action_dim = 3
         self.action_low = -np.ones(3, np.float32)
         self.action_high = np.ones(3, np.float32)
+
+    def query(self) -> tuple[np.ndarray, np.ndarray]:
+        """(z_start, z_goal) of ``QUERY``: (D,) float32 each."""
+        z = self.embed(np.asarray(self.QUERY, np.float64))
+        return z[0], z[1]
 
     def gripping(self, a: np.ndarray) -> np.ndarray:
         g = np.asarray(a)[:, 2]

@@ -10,8 +10,6 @@ from elast_ompl.problem import build_problem, plan_with
 from elast_ompl.spaces import path_to_arrays
 from elast_ompl.testing import BandProposal, ThinActionModel
 
-START, GOAL = np.array([[-0.8, -0.8]]), np.array([[-0.8, 0.7]])
-
 
 @pytest.fixture(scope="module")
 def thin():
@@ -24,7 +22,7 @@ def thin():
 def test_stock_planners_use_the_proposal(thin, name):
     """Measured (seeds 0, 1): with the proposal RRT / EST / KPIECE1 reach the goal within
     164-252 / 929-1078 / 315-390 propagations; with uniform controls none does in 3000."""
-    zs, zg = thin.embed(START)[0], thin.embed(GOAL)[0]
+    zs, zg = thin.query()
     uni = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500))
     learned = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500, action_sampler="learned"))
     assert learned.exact, learned.summary()
@@ -36,7 +34,7 @@ def test_stock_planners_use_the_proposal(thin, name):
 
 
 def test_elast_writes_its_path_in_the_noise_controls(thin):
-    zs, zg = thin.embed(START)[0], thin.embed(GOAL)[0]
+    zs, zg = thin.query()
     cfg = ElastCfg(n_iter=1500, action_sampler="learned")
     with build_problem(thin, zs, zg, cfg, planner="elast") as prob:
         res = prob.solve()
@@ -49,6 +47,6 @@ def test_elast_writes_its_path_in_the_noise_controls(thin):
 
 
 def test_uniform_problems_keep_the_action_space(thin):
-    zs, zg = thin.embed(START)[0], thin.embed(GOAL)[0]
+    zs, zg = thin.query()
     with build_problem(thin, zs, zg, ElastCfg(n_iter=100)) as prob:
         assert prob.controls is None and prob.cspace.getDimension() == 3

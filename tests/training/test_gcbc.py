@@ -250,6 +250,7 @@ class _PositionEncoder:
 
 def test_latent_gcbc_predicts_held_out_actions(tiny_bundle, dot_data, tmp_path, monkeypatch):
     from synthetic import dot_dataset, dot_position
+
     import training.companions as companions
     real_load = companions.load_bundle
     monkeypatch.setattr(companions, "load_bundle",

@@ -106,7 +106,7 @@ def test_the_mixture_learns_a_thin_set_of_useful_actions():
     off = rng.uniform(-1, 1, (500, 3)).astype(np.float32)
     assert prop.log_prob(zz, a[:500]).mean() > prop.log_prob(zz, off).mean() + 1.0
     m.action_proposal = prop
-    zs, zg = m.embed(np.array([[-0.8, -0.8]]))[0], m.embed(np.array([[-0.8, 0.7]]))[0]
+    zs, zg = m.query()
     for seed in (0, 1):
         assert not plan(m, zs, zg, ElastCfg(n_iter=2500, seed=seed)).exact
         assert plan(m, zs, zg, ElastCfg(n_iter=2500, seed=seed, action_sampler="learned")).exact

@@ -8,8 +8,6 @@ from elast_ompl import ElastCfg, ElastSearch, plan
 from elast_ompl.planner.actions import ProposalControls, proposal_of
 from elast_ompl.testing import BandProposal, FakeLatentModel, ThinActionModel
 
-START, GOAL = np.array([[-0.8, -0.8]]), np.array([[-0.8, 0.7]])
-
 
 @pytest.fixture(scope="module")
 def thin():
@@ -20,7 +18,7 @@ def thin():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_learned_proposals_find_the_goal_where_uniform_does_not(thin, seed):
-    zs, zg = thin.embed(START)[0], thin.embed(GOAL)[0]
+    zs, zg = thin.query()
     uniform = plan(thin, zs, zg, ElastCfg(n_iter=1500, seed=seed))
     learned = plan(thin, zs, zg, ElastCfg(n_iter=1500, seed=seed, action_sampler="learned"))
     goal = plan(thin, zs, zg, ElastCfg(n_iter=1500, seed=seed, action_sampler="learned_goal"))
@@ -32,7 +30,7 @@ def test_learned_proposals_find_the_goal_where_uniform_does_not(thin, seed):
 
 def test_all_uniform_mix_is_uniform_again(thin):
     """proposal_uniform_fraction = 1 never asks the proposal: as hopeless as uniform."""
-    zs, zg = thin.embed(START)[0], thin.embed(GOAL)[0]
+    zs, zg = thin.query()
     r = plan(thin, zs, zg, ElastCfg(n_iter=1500, action_sampler="learned",
                                     proposal_uniform_fraction=1.0))
     assert not r.exact
@@ -60,7 +58,7 @@ def test_controls_keep_the_fraction_and_the_bounds_and_invert(thin):
 def test_a_model_without_a_proposal_says_how_to_get_one():
     m = FakeLatentModel()
     assert proposal_of(m, "uniform") is None
-    z = m.embed(START)[0]
+    z = m.embed(np.array([[-0.8, -0.8]]))[0]
     with pytest.raises(ValueError, match="elast train-proposal"):
         ElastSearch(m, z, z + 0.1, ElastCfg(action_sampler="learned"))
 
