@@ -206,15 +206,13 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
 
 
 def final_distance(u, state: np.ndarray, goal: np.ndarray) -> float:
-    """How far an episode ended from its goal, in the task's own terms: the position's
-    Euclidean distance where the goal is a position (block and arm tasks), else the
-    environment's state distance (the cable's segment centres, Metaworld's hand and
-    objects)."""
-    if goal.shape[-1] == 2:
-        return float(np.linalg.norm(state[:2] - goal))
+    """How far an episode ended from its goal, in the task's own terms: the environment's
+    state distance where it has one (the cable's segment centres, Metaworld's hand and
+    objects), else the Euclidean distance of the state's leading coordinates that the goal
+    gives (the block's position, the arm's joints)."""
     if hasattr(u, "state_distances"):
         return float(u.state_distances(state[None], goal[None])[0])
-    return float(np.linalg.norm(state - goal))
+    return float(np.linalg.norm(state[:goal.shape[-1]] - goal))
 
 
 # --- elast plan -------------------------------------------------------------------
@@ -452,6 +450,9 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
                     "time_limit": args.time_limit, "feedback": args.feedback,
                     "shortcut": getattr(args, "shortcut", None),
                     "overrides": planner_overrides(args), "cem": cem_overrides(args)}
+        if getattr(args, "action_sampler", None) not in (None, "uniform"):
+            # the proposal can be retrained beside an unchanged model
+            settings["proposal_sha256"] = bundle_sha(model_path / "proposal")
         log_ = CaseLog(args.json, settings)
     res = evaluate(env_id, model, planner, args.cases, args.seed,
                    args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
@@ -593,8 +594,8 @@ def add_parsers(sub) -> None:
         p.add_argument("--feedback", default=None, choices=["on", "off"],
                        help="the MPC loop's execution feedback: a step that fell far short "
                             "of the model's prediction blocks that transition for the rest "
-                            "of the episode (default: on for BlockParam and BlockParam8, off "
-                            "elsewhere)")
+                            "of the episode (default: on for BlockParam, BlockParam8 and "
+                            "PlanarArm, off elsewhere)")
         p.add_argument("--shortcut", type=_positive_int, default=None,
                        help="the executor steers to the furthest of the next N waypoints "
                             "that is one executable step away (default 4; 1: every waypoint "

@@ -81,11 +81,10 @@ ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
 }
 #: tasks whose ELAST row falls short, and why (measured, docs/MODELS.md); RESULTS.md says it
 SHORTFALLS: dict[str, str] = {
-    "PlanarArm": "60 % on seed 0, below the 80 % it should reach; its latent resolves the "
-                 "arm's small steps poorly (one-step error 0.34 d_avg, with ten times the "
-                 "quick budget for the dynamics and the policy; 0.39 and 52 % before) and the "
-                 "executor stalls (docs/MODELS.md, \"The arm tasks\"). Seeds 1 and 2 are not "
-                 "trained yet.",
+    "PlanarArm": "below the 80 % it should reach; its latent resolves the arm's small "
+                 "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
+                 "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
+                 "\"The arm tasks\"). Seeds 1 and 2 are not trained yet.",
     "Button, Drawer, Cable": "seed-0 models are trained but do not plan yet: 0, 0 and 1 of 20 "
                              "validation cases, every plan approximate. Where the Metaworld "
                              "hand starts, one step moves the latent a third of d_avg, so "
@@ -247,6 +246,9 @@ class GridStore:
         sha = bundle_sha(chunk.cell.model)
         if sha is not None and d.get("model_sha256") not in (None, sha):
             return None  # the model was retrained: stale
+        comp = companion_dir(chunk.cell)
+        if comp is not None and d.get("companion_sha256") not in (None, bundle_sha(comp)):
+            return None  # its baseline or proposal was retrained: stale
         if d.get("planner_cfg") is not None and _recorded(d["planner_cfg"]) != _recorded(
                 expected_planner_cfg(chunk.cell)):
             return None  # the planner's defaults changed since: stale
@@ -347,14 +349,25 @@ def _task_chunk(chunk: Chunk, *_deps) -> dict:
     res = evaluate_from_args(args)
     res["command"] = chunk.command
     res["model_sha256"] = bundle_sha(chunk.cell.model)
+    comp = companion_dir(chunk.cell)
+    if comp is not None:
+        res["companion_sha256"] = bundle_sha(comp)
     res["cell"] = dataclasses.asdict(chunk.cell)
     res["host"] = os.uname().nodename
     return res
 
 
-def _baseline_done(cell: Cell) -> bool:
+def companion_dir(cell: Cell) -> Path | None:
+    """Where the companion model ``cell.baseline`` lives beside the cell's bundle (None:
+    the cell needs none)."""
+    if cell.baseline is None:
+        return None
     sub = ("proposal",) if cell.baseline == "proposal" else ("baselines", cell.baseline)
-    return cell.model.joinpath(*sub, "config.json").exists()
+    return cell.model.joinpath(*sub)
+
+
+def _baseline_done(cell: Cell) -> bool:
+    return (companion_dir(cell) / "config.json").exists()
 
 
 def run_grid(cells: list[Cell], store: GridStore, *, cases: int = 100, chunk: int = 25,

@@ -2,7 +2,10 @@
 data's mean step (d_avg), and what ELAST's first query does there (docs/MODELS.md, "The
 Metaworld and cable tasks").
 
-    MUJOCO_GL=egl python examples/metaworld_start_probe.py [--env Button] [--model DIR]
+    MUJOCO_GL=egl python examples/metaworld_start_probe.py [--env Button] [--model DIR] \
+        [--data data/Button]
+
+With --data it also prints how far the hand moves a step in the dataset's first shard.
 """
 
 from __future__ import annotations
@@ -22,7 +25,13 @@ def main() -> None:
     ap.add_argument("--env", default="Button")
     ap.add_argument("--model", default=None)
     ap.add_argument("--cases", default="1001,1002,1003", help="validation case seeds")
+    ap.add_argument("--data", default=None, help="the task's dataset directory")
     args = ap.parse_args()
+    if args.data:
+        states = np.load(f"{args.data}/shard_00000.npz")["states"]
+        hand = 100 * np.linalg.norm(np.diff(states[..., :3], axis=1), axis=-1)
+        print(f"data: the hand moves {np.median(hand):.2f} cm a step (median; 90th "
+              f"percentile {np.percentile(hand, 90):.2f} cm)")
     model = training.load_bundle(args.model or f"models/{args.env}")
     env = envs.make(args.env)
     u = env.unwrapped
@@ -45,11 +54,13 @@ def main() -> None:
             res = [elast_ompl.plan(model, z[0], zg, ElastCfg.for_env(args.env,
                                                                      r_discard_scale=rd))
                    for rd in (0.5, 0.1)]
+            slow = res[1].time_s / max(res[0].time_s, 1e-9)
             print(f"case {case}: one step moves the latent {np.median(true):.3f} (model "
                   f"{np.median(pred):.3f}); first query at r_discard 0.5 / 0.1 d_avg: "
                   f"{res[0].n_nodes} / {res[1].n_nodes} nodes, ends {res[0].goal_distance:.2f}"
                   f" / {res[1].goal_distance:.2f} from the goal "
-                  f"({np.linalg.norm(zg - z[0]):.2f} away)")
+                  f"({np.linalg.norm(zg - z[0]):.2f} away); the second query took "
+                  f"{slow:.0f}x the first")
     finally:
         env.close()
 

@@ -282,8 +282,7 @@ def load_bundle(path: str | Path, env_id: str | None = None) -> TrainedLatentMod
         proposal = load_proposal(path, conf)
     except BundleError as e:  # the model is fine; only ``learned`` sampling is refused
         log.warning("%s: its action proposal is not loaded: %s", path, e)
-        model.action_proposal_error = str(e)
-        return model
+        return model.with_proposal(None, error=str(e))
     return model if proposal is None else model.with_proposal(proposal)
 
 

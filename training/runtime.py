@@ -163,7 +163,7 @@ class TrainedLatentModel:
                  context_vector: np.ndarray | None = None, context_image: np.ndarray | None = None,
                  encoder_kind: str = "cpc", member_subset: tuple[int, ...] | None = None,
                  encoder_context: str = "concat", glimpse: torch.nn.Module | None = None,
-                 proposal=None):
+                 proposal=None, proposal_error: str | None = None):
         self.env_id = env_id
         self.encoder_kind = encoder_kind
         self.encoder_context = encoder_context
@@ -191,7 +191,7 @@ class TrainedLatentModel:
         self._proposal = proposal
         #: why a proposal stored with the bundle did not load (None: none was stored, or
         #: it loaded)
-        self.action_proposal_error: str | None = None
+        self.action_proposal_error = proposal_error
         self.action_proposal = (None if proposal is None or (self.has_context and self._c is None)
                                 else proposal.with_context(self._c))
 
@@ -220,10 +220,10 @@ class TrainedLatentModel:
         """The same model with one dynamics member (appendix D.3 ablation)."""
         return self._replace(member_subset=(member,))
 
-    def with_proposal(self, proposal) -> "TrainedLatentModel":
+    def with_proposal(self, proposal, error: str | None = None) -> "TrainedLatentModel":
         """The same model offering ``proposal`` (a ``MixtureProposal``) as its
-        ``action_proposal``."""
-        return self._replace(proposal=proposal)
+        ``action_proposal``; or, with ``error``, none, and why (``action_proposal_error``)."""
+        return self._replace(proposal=proposal, proposal_error=error)
 
     def _replace(self, **kw) -> "TrainedLatentModel":
         args = dict(env_id=self.env_id, encoder=self._encoder, normaliser=self._norm,
@@ -235,7 +235,7 @@ class TrainedLatentModel:
                     context_image=self._ctx_image, encoder_kind=self.encoder_kind,
                     encoder_context=self.encoder_context,
                     member_subset=self._members, glimpse=self._glimpse,
-                    proposal=self._proposal)
+                    proposal=self._proposal, proposal_error=self.action_proposal_error)
         args.update(kw)
         return TrainedLatentModel(**args)
 

@@ -94,6 +94,11 @@ class ProposalControls:
         self.dim = noise_dim(self.action_dim)
         self.frac = float(uniform_fraction)
         self.z_goal = z_goal
+        if self.frac <= 0 and getattr(proposal, "inverse", None) is None:
+            # ``noise`` could not write a path's actions as controls (ELAST's OMPL paths)
+            raise ValueError("proposal_uniform_fraction = 0 needs a proposal with an "
+                             "``inverse`` (a path's actions are written as its noise), and "
+                             "this one has none; use a fraction above 0")
 
     @classmethod
     def for_cfg(cls, model, cfg, z_goal: np.ndarray) -> ProposalControls | None:
@@ -133,9 +138,5 @@ class ProposalControls:
             u[:, 0] = self.frac / 2
             u[:, 1:1 + a] = np.clip((actions - self.low) / self.span, 0.0, 1.0)
             return u
-        inverse = getattr(self.proposal, "inverse", None)
-        if inverse is None:
-            raise ValueError("with proposal_uniform_fraction = 0 a path's actions are written "
-                             "as noise through the proposal's inverse, and this proposal has "
-                             "none; use a fraction above 0")
-        return inverse(np.asarray(z, np.float32), actions.astype(np.float32), self.z_goal)
+        return self.proposal.inverse(np.asarray(z, np.float32), actions.astype(np.float32),
+                                     self.z_goal)

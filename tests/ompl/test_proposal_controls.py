@@ -20,8 +20,8 @@ def thin():
 
 @pytest.mark.parametrize("name", ["rrt", "est", "kpiece1"])
 def test_stock_planners_use_the_proposal(thin, name):
-    """Measured (seeds 0, 1): with the proposal RRT / EST / KPIECE1 reach the goal within
-    164-252 / 929-1078 / 315-390 propagations; with uniform controls none does in 3000."""
+    """Within the same budget of 1500 propagations each planner reaches the goal with the
+    proposal's controls and not with uniform ones."""
     zs, zg = thin.query()
     uni = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500))
     learned = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500, action_sampler="learned"))

@@ -68,6 +68,8 @@ def test_a_tampered_or_foreign_proposal_is_refused_not_the_model(with_proposal, 
     with caplog.at_level(logging.WARNING):
         model = load_bundle(bad)
     assert model.action_proposal is None and "checksum" in caplog.text
+    # the reason survives the model's copies (bind_context, single_member)
+    assert "checksum" in model.single_member(0).action_proposal_error
     z = model.encode(dot_data.obs[:2, 0])
     with pytest.raises(ValueError, match="did not load"):
         plan(model, z[0], z[1], ElastCfg(n_iter=64, action_sampler="learned"))

@@ -74,6 +74,20 @@ def test_a_model_without_a_proposal_says_how_to_get_one():
         proposal_of(m, "learned_goal")
 
 
+def test_a_zero_uniform_fraction_needs_an_invertible_proposal():
+    """With no uniform branch a path's actions can only be written as controls through the
+    proposal's inverse: a proposal without one is refused when the controls are built."""
+    class NoInverse:
+        goal_conditioned = False
+
+        def transform(self, z, noise, z_goal=None):
+            return np.zeros((len(z), 2), np.float32)
+
+    ProposalControls(NoInverse(), -np.ones(2), np.ones(2), 0.1)
+    with pytest.raises(ValueError, match="inverse"):
+        ProposalControls(NoInverse(), -np.ones(2), np.ones(2), 0.0)
+
+
 @pytest.mark.parametrize("bad", [dict(action_sampler="gaussian"),
                                  dict(proposal_uniform_fraction=1.5),
                                  dict(proposal_uniform_fraction=-0.1)])

@@ -197,6 +197,32 @@ def test_a_chunk_planned_under_a_time_cap_is_stale(tmp_path, monkeypatch):
     assert store.load(ch) is not None
 
 
+def test_a_chunk_of_a_retrained_baseline_or_proposal_is_stale(tmp_path, monkeypatch):
+    """A cell that needs a companion (a GCBC baseline, the action proposal) records its
+    checksum; retraining the companion beside an unchanged model makes the chunk stale."""
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    bundle = tmp_path / "models" / "BlockS"
+    (bundle / "baselines" / "gcbc").mkdir(parents=True)
+    (bundle / "config.json").write_text(json.dumps({"weights_sha256": "aaa"}))
+    base = bundle / "baselines" / "gcbc" / "config.json"
+    base.write_text(json.dumps({"weights_sha256": "ccc"}))
+    store = GridStore(tmp_path / "grid")
+    cell = Cell("BlockS-hard", "gcbc", "", 0)
+    assert report.companion_dir(cell) == base.parent
+    assert report.companion_dir(Cell("BlockS-hard", "elast", "learned_actions", 0)) == \
+        bundle / "proposal"
+    assert report.companion_dir(Cell("BlockS-hard", "elast", "", 0)) is None
+    ch = chunks_of(cell, 2, 2)[0]
+    store.save(ch, _fake_result(2, 0, [True, False]) | {"model_sha256": "aaa",
+                                                         "companion_sha256": "ccc"})
+    assert store.load(ch) is not None
+    base.write_text(json.dumps({"weights_sha256": "ddd"}))
+    assert store.load(ch) is None
+    # chunks stored before companions were recorded keep counting
+    store.save(ch, _fake_result(2, 0, [True, False]) | {"model_sha256": "aaa"})
+    assert store.load(ch) is not None
+
+
 def test_the_cli_and_training_agree_on_the_shipped_models():
     pytest.importorskip("torch")
     from elast_cli.common import MODELS_DIR
