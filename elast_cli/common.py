@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -75,6 +76,19 @@ def seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not 0 < v < math.inf:
         raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return v
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0 (a cost weight)."""
+    import argparse
+    import math
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v < math.inf:
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite, got {text}")
     return v
 
 
@@ -173,6 +187,32 @@ def load_model(env_id: str, model: str | None, action_sampler: str | None = None
         except ValueError as e:
             raise CommandError(f"--action-sampler {action_sampler}: {path}: {e}") from None
     return loaded
+
+
+def check_trained_dynamics(model_path: str | Path, env, env_id: str) -> None:
+    """Refuse a model whose training data came from other settings of ``env`` (its
+    fingerprint's ``env_cfg``; the data policy aside): a Metaworld model trained with the
+    lagging hand (``track_substeps`` 0) plans nothing useful for the tracking hand. Bundles
+    from before fingerprints held the config pass."""
+    path = Path(model_path)
+    try:
+        trained = json.loads((path / "fingerprint.json").read_text()).get("env_cfg")
+    except (OSError, ValueError, AttributeError):
+        return
+    cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
+    if not trained or cfg is None or not dataclasses.is_dataclass(cfg):
+        return
+    now = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    diff = sorted(k for k in set(trained) | set(now)
+                  if k != "data_policy" and trained.get(k) != now.get(k))
+    if diff:
+        was = ", ".join(f"{k}={trained.get(k)!r}" for k in diff)
+        has = ", ".join(f"{k}={now.get(k)!r}" for k in diff)
+        name = short_name(env_id)
+        raise CommandError(f"{path} was trained on data collected with {was}; this "
+                           f"environment has {has}: collect and train again for these settings "
+                           f"(elast collect {name} --out DIR, then elast train {name} --data DIR "
+                           "--out MODEL)")
 
 
 def bundle_sha(path: str | Path) -> str | None:

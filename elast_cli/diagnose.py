@@ -19,6 +19,8 @@ from scipy.stats import spearmanr
 from sklearn.metrics import roc_auc_score
 from sklearn.neighbors import NearestNeighbors
 
+from elast_ompl.protocols import R_NEIGH_SCALE
+
 __all__ = ["DiagnoseResult", "diagnose", "latent_position_spearman"]
 
 log = logging.getLogger(__name__)
@@ -85,6 +87,7 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     """
     rng = np.random.default_rng(seed)
     cal = model.calibration
+    r_neigh = R_NEIGH_SCALE * float(cal.d_avg)
     if int(tau_t) not in cal.log_density_thresholds:
         raise ValueError(f"tau_t={tau_t} is not calibrated for this model; calibrated: "
                          f"{sorted(cal.log_density_thresholds)}")
@@ -172,9 +175,9 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
 
     if geodesic:
         wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
-            m0, env, zf, pf, ctx0, cal.r_neigh, thr, rng)
+            m0, env, zf, pf, ctx0, r_neigh, thr, rng)
         wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
-            m0, env, zf, pf, ctx0, 3 * cal.r_neigh, thr, rng)
+            m0, env, zf, pf, ctx0, 3 * r_neigh, thr, rng)
         # latent distance against the true geodesic (for reference beside the position one)
         gi, gj = rng.integers(0, len(pf), (2, 3000))
         geo_pairs = true_d(pf[gi], pf[gj])
@@ -197,7 +200,7 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         same_side_pairs=n_same, wall_shortcut_rejection_3r=wall_rej3,
         wall_shortcut_pairs_3r=n_wall3, same_side_rejection_3r=same_rej3,
         same_side_pairs_3r=n_same3, latent_geodesic_spearman=lat_geo,
-        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(cal.r_neigh),
+        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(r_neigh),
         true_distance="geodesic" if geodesic else "state")
 
 

@@ -18,7 +18,9 @@ from elast_cli.common import (
     UsageError,
     check_out_dir,
     check_out_file,
+    check_trained_dynamics,
     count,
+    default_model_path,
     load_model,
     non_negative,
     resolve_env,
@@ -151,12 +153,13 @@ def cmd_diagnose(args) -> None:
     if args.json:
         check_out_file(args.json, "--json")
     model = load_model(env_id, args.model)
-    with tempfile.TemporaryDirectory() as tmp:
-        envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
-                     progress=not args.quiet)
-        ds = envs.load_dataset(tmp, env_id)
     env = envs.make(env_id)
     try:
+        check_trained_dynamics(args.model or default_model_path(env_id), env, env_id)
+        with tempfile.TemporaryDirectory() as tmp:
+            envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
+                         progress=not args.quiet)
+            ds = envs.load_dataset(tmp, env_id)
         t0 = time.perf_counter()
         r = diagnose(model, ds, env, tau_t=args.tau_t, seed=args.seed)
     finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import logging
@@ -20,16 +21,19 @@ from elast_cli.common import (
     check_difficulty,
     check_out_dir,
     check_out_file,
+    check_trained_dynamics,
     count,
     default_model_path,
     load_model,
     non_negative,
+    non_negative_float,
     resolve_env,
     seconds,
     short_name,
     unit_interval,
     write_json,
 )
+from elast_ompl.mpc import EXECUTORS
 from elast_ompl.planner.cfg import ACTION_SAMPLERS, TAU_E_CHOICES, TAU_T_CHOICES
 
 __all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
@@ -42,6 +46,8 @@ PLANNER_ALIASES = {"elast": "elast", "rrt": "rrt", "est": "est", "kpiece": "kpie
                    "kpiece1": "kpiece1", "cem": "cem", "collocation": "collocation",
                    "gcbc": "gcbc", "visual_gcbc": "visual_gcbc"}
 BASELINES = ("cem", "collocation", "gcbc", "visual_gcbc")
+#: MPCCfg fields set on the command line (``--executor``, ``--n-replan``)
+MPC_KEYS = ("executor", "n_replan")
 
 #: ELAST ablations (appendix D.2-D.5) as ElastCfg overrides. The beta-VAE ablations (D.1)
 #: are models, not planner settings: pass a bundle trained with `elast train --encoder vae`.
@@ -67,7 +73,28 @@ def planner_overrides(args) -> dict:
         out["action_sampler"] = args.action_sampler
     if getattr(args, "proposal_uniform_fraction", None) is not None:
         out["proposal_uniform_fraction"] = args.proposal_uniform_fraction
+    if getattr(args, "control_duration", None) is not None:
+        out["min_duration"], out["max_duration"] = args.control_duration
+    if getattr(args, "step_cost", None) is not None:
+        out["step_cost"] = args.step_cost
+    for key in MPC_KEYS:  # the MPC loop's settings ride along; mpc_cfg takes them out
+        if getattr(args, key, None) is not None:
+            out[key] = getattr(args, key)
     return out
+
+
+def control_duration(text: str) -> tuple[int, int]:
+    """'N' or 'MIN-MAX' model steps an expansion holds its action."""
+    parts = str(text).split("-")
+    try:
+        lo, hi = (int(parts[0]), int(parts[-1])) if len(parts) <= 2 else (0, 0)
+    except ValueError:
+        lo = hi = 0
+    if lo < 1 or hi < lo:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give N or MIN-MAX model steps, positive integers with MIN <= MAX "
+            "(1 is the paper's one-step expansion)")
+    return lo, hi
 
 
 def ablation_overrides(name: str | None) -> dict:
@@ -151,14 +178,26 @@ class CaseResult:
     n_blocked: int = 0  # steps execution feedback recorded as blocked
 
 
+def _check_dynamics(model: str | None, env, env_id: str) -> None:
+    """``check_trained_dynamics`` for ``--model`` (None: the shipped bundle); closes the env
+    when it refuses."""
+    try:
+        check_trained_dynamics(model or default_model_path(env_id), env, env_id)
+    except CommandError:
+        env.close()
+        raise
+
+
 def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int,
             keep_observations: bool = False, feedback: str | None = None,
             shortcut: int | None = None, **planner_overrides):
     """The MPCCfg of a command; ``feedback`` "on"/"off" overrides the env's default,
-    ``shortcut`` the executor's look-ahead (``MPCCfg.shortcut``)."""
+    ``shortcut`` the executor's look-ahead (``MPCCfg.shortcut``), an ``executor`` among the
+    overrides the env's executor (``MPCCfg.executor``)."""
     from elast_ompl import ElastCfg, MPCCfg
     from elast_ompl.feedback import FeedbackCfg
     short = short_name(env_id)
+    mpc_extra = {k: planner_overrides.pop(k) for k in MPC_KEYS if k in planner_overrides}
     base = ElastCfg.for_env(short, seed=seed, **planner_overrides)
     if n_iter is not None:
         base = base.replace(n_iter=n_iter)
@@ -169,6 +208,7 @@ def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int
         extra["feedback"] = FeedbackCfg() if feedback == "on" else None
     if shortcut is not None:  # the parser checks it (_positive_int), MPCCfg too
         extra["shortcut"] = int(shortcut)
+    extra.update(mpc_extra)
     return MPCCfg.for_env(short, planner=base, time_limit=time_limit, seed=seed,
                           keep_observations=keep_observations, **extra)
 
@@ -182,7 +222,10 @@ def recorded_cfg(controller, mpc) -> dict:
         return {}
     own = dataclasses.asdict(controller.cfg if controller is not None else mpc.planner)
     fb = None if mpc.feedback is None else dataclasses.asdict(mpc.feedback)
-    return {**own, "mpc_feedback": fb}
+    out = {**own, "mpc_feedback": fb}
+    if controller is None:  # the tree planners' executor (a baseline executes its own)
+        out["mpc_executor"] = mpc.executor
+    return out
 
 
 def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None,
@@ -231,6 +274,7 @@ def cmd_plan(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     single_thread()
     env = envs.make(env_id)
+    _check_dynamics(args.model, env, env_id)
     case_seed = args.seed if args.case is None else args.seed * 100_000 + args.case
     try:
         task, ep, dist = run_case(env, model, planner, cfg, case_seed, args.difficulty,
@@ -337,7 +381,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
              controller=None, first_case: int = 0, feedback: str | None = None,
              shortcut: int | None = None, case_log: CaseLog | None = None,
-             **planner_overrides) -> dict:
+             model_path: str | None = None, **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
     i from ``first_case``); a baseline runs through its ``controller`` (make_controller).
 
@@ -354,6 +398,8 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         case_log.start()
     single_thread()
     env = envs.make(env_id)
+    if model_path is not None:
+        _check_dynamics(model_path, env, env_id)
     rows: list[CaseResult] = []
     t0 = time.perf_counter()
     try:
@@ -408,6 +454,11 @@ def _check_ablation(planner: str, args) -> None:
     if getattr(args, "proposal_uniform_fraction", None) is not None and planner in BASELINES:
         raise UsageError(f"--proposal-uniform-fraction mixes the tree planners' expansion "
                          f"actions; it does not apply to the {planner} baseline")
+    for flag in ("control_duration", "step_cost", "executor"):
+        if getattr(args, flag, None) is not None and planner in BASELINES:
+            raise UsageError(f"--{flag.replace('_', '-')} applies to the tree planners (ELAST, "
+                             f"rrt, est, kpiece); the {planner} baseline grows no tree and "
+                             f"executes its own actions")
     if getattr(args, "shortcut", None) is not None and planner in BASELINES:
         raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
                          f"kpiece); the {planner} baseline executes its own actions")
@@ -459,6 +510,7 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
                    progress=not args.quiet, controller=controller,
                    first_case=args.first_case, feedback=args.feedback,
                    shortcut=getattr(args, "shortcut", None), case_log=log_,
+                   model_path=args.model or str(default_model_path(env_id)),
                    **planner_overrides(args))
     res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
@@ -518,9 +570,9 @@ def cmd_evaluate(args) -> None:
 def cmd_benchmark(args) -> None:
     import envs
     from elast_cli.ompl_bench import run_benchmark
-    for flag in ("feedback", "shortcut"):
+    for flag in ("feedback", "shortcut", "executor", "n_replan"):
         if getattr(args, flag, None) is not None:
-            raise UsageError(f"--{flag} belongs to MPC episodes (elast plan, elast "
+            raise UsageError(f"--{flag.replace('_', '-')} belongs to MPC episodes (elast plan, elast "
                              "evaluate); a benchmark plans single queries, with nothing "
                              "executed")
     env_id = resolve_env(args.env)
@@ -538,6 +590,7 @@ def cmd_benchmark(args) -> None:
     model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
     env = envs.make(env_id)
     try:
+        check_trained_dynamics(args.model or default_model_path(env_id), env, env_id)
         u = env.unwrapped
         task = u.sample_task(np.random.default_rng(args.seed), args.difficulty)
         start_image = u.render_state(task.start, task.context)
@@ -591,6 +644,22 @@ def add_parsers(sub) -> None:
         p.add_argument("--proposal-uniform-fraction", type=unit_interval, default=None,
                        help="with a learned sampler, the share of actions still drawn "
                             "uniformly (default 0.2)")
+        p.add_argument("--control-duration", type=control_duration, default=None,
+                       metavar="N|MIN-MAX",
+                       help="model steps an expansion holds its action, N or drawn in "
+                            "MIN-MAX (the tree planners'; default: the task's, 1 where "
+                            "docs/PLANNER.md gives none)")
+        p.add_argument("--step-cost", type=non_negative_float, default=None,
+                       help="what each model step adds to an edge's cost, in d_avg, on top "
+                            "of its latent length (default: the task's, 0 where "
+                            "docs/PLANNER.md gives none)")
+        p.add_argument("--executor", default=None, choices=EXECUTORS,
+                       help="how the MPC loop acts between replans: policy (the one-step "
+                            "policy towards the next waypoint, the paper's) or plan (the "
+                            "plan's own actions, open loop); default: the task's")
+        p.add_argument("--n-replan", type=count, default=None,
+                       help="MPC steps between replans (default: the task's, appendix "
+                            "A.1.2 unless docs/PLANNER.md says otherwise)")
         p.add_argument("--feedback", default=None, choices=["on", "off"],
                        help="the MPC loop's execution feedback: a step that fell far short "
                             "of the model's prediction blocks that transition for the rest "

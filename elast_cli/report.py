@@ -274,7 +274,9 @@ _EXPECTED: dict[Cell, dict] = {}
 #: planner settings added after chunks were stored, with the value those chunks ran with
 #: (keyed by a field every config of that kind has): ELAST's and the stock planners'
 #: ElastCfg, and CEM's
-_ADDED_LATER = {"p_sparse": {"action_sampler": "uniform", "proposal_uniform_fraction": 0.2},
+_ADDED_LATER = {"p_sparse": {"action_sampler": "uniform", "proposal_uniform_fraction": 0.2,
+                             "min_duration": 1, "max_duration": 1, "step_cost": 0.0,
+                             "mpc_executor": "policy"},
                 "elite": {"action_sampler": "uniform"}}
 
 
@@ -528,7 +530,9 @@ def write_results_md(path: Path, store: GridStore, cells: list[Cell], *, cases: 
         f"report` runs it in chunks of {chunk} cases with `--first-case`). Every method has a "
         "deterministic budget, recorded in each chunk: ELAST n_iter candidate expansions a "
         "query (Table 3's, per environment; `n_iter` in the chunk), OMPL's stock planners "
-        "the same n_iter propagations of the same model (no wall-clock cap), CEM and "
+        "the same model steps: n_iter propagations of the same model, times the mean "
+        "control duration where a task holds its expansions for several steps (no "
+        "wall-clock cap), CEM and "
         "collocation their Table 7 iterations x candidates, the goal-conditioned policies "
         "one forward pass a step. "
         "Planning times are wall-clock seconds on the machine that ran the chunk (each chunk "

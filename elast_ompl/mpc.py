@@ -34,7 +34,10 @@ from elast_ompl.planner.transitions import TransitionChecker
 from elast_ompl.problem import PLANNER_NAMES, plan_with
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["EpisodeResult", "MPCCfg", "check_image", "run_episode"]
+__all__ = ["EXECUTORS", "EpisodeResult", "MPCCfg", "check_image", "run_episode"]
+
+#: how the MPC loop picks a step's action (``MPCCfg.executor``)
+EXECUTORS = ("policy", "plan")
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +54,8 @@ class MPCCfg:
             accumulate along a stale plan. Too small: planning time dominates, and a
             plan's global route is thrown away before it pays off.
         n_max: environment steps before the episode fails (appendix Table 6).
-        planner: ElastCfg of every query (its n_iter is also the stock planners'
-            propagation budget when ``time_limit`` is None).
+        planner: ElastCfg of every query (its n_iter, times its mean control duration, is
+            also the stock planners' propagation budget when ``time_limit`` is None).
         time_limit: seconds per planning query, the same for every planner; None plans to
             the iteration budget instead.
         lookahead: waypoints ahead searched when re-localising on the path. Too large:
@@ -77,6 +80,16 @@ class MPCCfg:
             of the model's prediction is remembered, its transitions get no density for
             the rest of the episode, and the executor replans at once. None: the paper's
             loop, which replans on the same model and may repeat the same blocked push.
+        executor: how each step's action is chosen between replans. "policy" (the
+            paper's): the one-step policy pi(a | z_now, z_next) towards the waypoint the
+            executor re-localises to (``lookahead``, ``shortcut``, ``stall_steps``).
+            "plan": the plan's own action for that step, open loop until the next replan
+            (every ``n_replan`` steps, or when the plan's actions run out): a propagated
+            edge's sampled action, a rewired edge's policy proposal; what an
+            ``oc.PathControl`` means. Where the policy cannot tell actions apart from
+            observed steps (Button: its MSE is what an unpredictable action costs) the
+            plan's actions still do what the model predicted (docs/PLANNER.md, "Executing
+            the plan's actions").
     """
 
     n_replan: int = 25
@@ -90,8 +103,11 @@ class MPCCfg:
     seed: int | None = 0
     keep_observations: bool = True
     feedback: FeedbackCfg | None = None
+    executor: str = "policy"
 
     def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps, self.shortcut) < 1:
             raise ValueError("n_replan, n_max, lookahead, stall_steps and shortcut must be >= 1")
         if self.time_limit is not None and not self.time_limit > 0:
@@ -103,11 +119,13 @@ class MPCCfg:
     @classmethod
     def for_env(cls, env: str, **overrides) -> MPCCfg:
         """Defaults for a short environment name: the appendix's n_iter, n_replan, n_max,
-        and execution feedback where ``env_defaults`` turns it on."""
+        the control durations, and execution feedback where ``env_defaults`` turns it on."""
         d = env_defaults(env)
-        planner = overrides.pop("planner", ElastCfg(n_iter=d.n_iter))
+        planner = overrides.pop("planner", ElastCfg.for_env(env))
         overrides.setdefault("feedback", FeedbackCfg() if d.feedback else None)
-        return cls(n_replan=d.n_replan, n_max=d.n_max, planner=planner, **overrides)
+        overrides.setdefault("executor", d.executor)
+        return cls(**{"n_replan": d.n_replan, "n_max": d.n_max, "planner": planner,
+                      **overrides})
 
 
 @dataclass
@@ -237,7 +255,8 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     if cfg.feedback is not None:
         model = FeedbackModel(model, cfg.feedback)
     cal = Calibration.from_any(model.calibration)
-    tol = cfg.waypoint_tol if cfg.waypoint_tol is not None else cal.r_discard
+    tol = (cfg.waypoint_tol if cfg.waypoint_tol is not None
+           else cfg.planner.r_discard_scale * float(cal.d_avg))
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
     z_goal = encode_image(model, goal_image, "goal_image")
     checker = TransitionChecker(model, cfg.planner)
@@ -249,11 +268,7 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
                         planner=planner.lower())
     traj = Trajectory(model, obs, cfg.keep_observations)
-    path: np.ndarray | None = None
-    idx = 0  # waypoint the system is at on the current path
-    since_plan = 0
-    on_last = 0  # steps spent targeting the last waypoint
-    on_target, last_target = 0, -1  # steps spent on the same (not last) waypoint
+    follower = PathFollower(cfg, model, checker, tol)
     end_reason = "success" if res.success else ""
     blocked_now = False  # the last step was recorded as blocked: replan
     while not end_reason:
@@ -261,42 +276,91 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
             end_reason = "n_max"
             break
         z_now = traj.latents[-1]
-        if path is not None:
-            # re-localise: the closest waypoint from idx up to lookahead ahead
-            hi_i = min(idx + cfg.lookahead, len(path) - 1)
-            window = path[idx: hi_i + 1]
-            idx += int(np.argmin(np.linalg.norm(window - z_now, axis=1)))
-            at_end = idx >= len(path) - 1 or (
-                idx + 1 == len(path) - 1
-                and (np.linalg.norm(path[-1] - z_now) <= tol or on_last >= cfg.n_replan))
-        stalled = on_target >= cfg.stall_steps
-        if stalled:
-            res.messages.append(f"step {res.steps}: stalled {on_target} steps before waypoint "
-                                f"{last_target} of {len(path) - 1}; replanning")
-            res.n_stalls += 1
-        if path is None or since_plan >= cfg.n_replan or at_end or stalled or blocked_now:
+        if follower.must_replan(z_now, res) or blocked_now:
             plan = _plan(model, z_now, z_goal, cfg, planner, len(res.plans), res)
             res.plans.append(plan)
             res.plan_steps.append(res.steps)
             res.planning_times.append(plan.time_s)
-            path, idx, since_plan, on_last = plan.latents, 0, 0, 0
-            on_target, last_target = 0, -1
-            if len(path) == 1:  # trivial plan: already at the goal latent; hold still
-                path = np.vstack([path, path])
-        target, a = _choose_target(model, checker, z_now, path, idx, cfg.shortcut)
-        on_last = on_last + 1 if target == len(path) - 1 else 0
-        if target == len(path) - 1:
-            on_target = 0
-        else:
-            on_target = on_target + 1 if target == last_target else 1
-        last_target = target
-        a = np.clip(a, low, high)
+            follower.start(plan)
+        a = np.clip(follower.action(z_now), low, high)
         obs, end_reason = traj.step(env, a, res)
-        since_plan += 1
         blocked_now = False
         if cfg.feedback is not None and not end_reason:
             blocked_now = observe_step(model, z_now, a, traj.latents[-1], res)
     return traj.finish(res, end_reason, low.shape[0])
+
+
+class PathFollower:
+    """The executor's state on the current plan: where the system is on the path (re-
+    localised every step), how long it has aimed at one waypoint, and, for the open-loop
+    executor (``MPCCfg.executor == "plan"``), which of the plan's actions is next."""
+
+    def __init__(self, cfg: MPCCfg, model: LatentModel, checker: TransitionChecker,
+                 tol: float):
+        self.cfg, self.model, self.checker, self.tol = cfg, model, checker, tol
+        self.plan: PlanResult | None = None
+        self.path: np.ndarray | None = None
+        self.idx = 0  # waypoint the system is at on the current path
+        self.since_plan = 0
+        self.on_last = 0  # steps spent targeting the last waypoint
+        self.on_target, self.last_target = 0, -1  # steps spent on the same (not last) one
+
+    def start(self, plan: PlanResult) -> None:
+        """Follow a new plan from its first waypoint."""
+        self.plan, path = plan, plan.latents
+        if len(path) == 1:  # trivial plan: already at the goal latent; hold still
+            path = np.vstack([path, path])
+        self.path, self.idx, self.since_plan, self.on_last = path, 0, 0, 0
+        self.on_target, self.last_target = 0, -1
+
+    @property
+    def open_loop(self) -> bool:
+        """The plan's own actions are executed (a trivial plan has none: the policy)."""
+        return (self.cfg.executor == "plan" and self.plan is not None
+                and len(self.plan.actions) > 0)
+
+    def must_replan(self, z_now: np.ndarray, res: EpisodeResult) -> bool:
+        """Re-localise on the path; True when a plan is due: none yet, ``n_replan`` steps
+        since the last, the path (or an open-loop plan's actions) used up, or a stall
+        (recorded in ``res``)."""
+        if self.path is None:
+            return True
+        cfg, path = self.cfg, self.path
+        last = len(path) - 1
+        # re-localise: the closest waypoint from idx up to lookahead ahead
+        window = path[self.idx: min(self.idx + cfg.lookahead, last) + 1]
+        self.idx += int(np.argmin(np.linalg.norm(window - z_now, axis=1)))
+        if self.open_loop:
+            at_end = self.since_plan >= len(self.plan.actions)
+        else:
+            at_end = self.idx >= last or (
+                self.idx + 1 == last
+                and (np.linalg.norm(path[-1] - z_now) <= self.tol
+                     or self.on_last >= cfg.n_replan))
+        stalled = self.on_target >= cfg.stall_steps and not self.open_loop
+        if stalled:
+            res.messages.append(f"step {res.steps}: stalled {self.on_target} steps before "
+                                f"waypoint {self.last_target} of {last}; replanning")
+            res.n_stalls += 1
+        return self.since_plan >= cfg.n_replan or at_end or stalled
+
+    def action(self, z_now: np.ndarray) -> np.ndarray:
+        """This step's action: the open-loop plan's, else the policy's towards the target
+        waypoint (``_choose_target``); advances the counters."""
+        if self.open_loop and self.since_plan < len(self.plan.actions):
+            target, a = self.since_plan + 1, self.plan.actions[self.since_plan]
+        else:
+            target, a = _choose_target(self.model, self.checker, z_now, self.path, self.idx,
+                                       self.cfg.shortcut)
+        last = len(self.path) - 1
+        self.on_last = self.on_last + 1 if target == last else 0
+        if target == last:
+            self.on_target = 0
+        else:
+            self.on_target = self.on_target + 1 if target == self.last_target else 1
+        self.last_target = target
+        self.since_plan += 1
+        return a
 
 
 def observe_step(model: FeedbackModel, z: np.ndarray, a: np.ndarray, z_obs: np.ndarray,

@@ -53,6 +53,7 @@ __all__ = [
     "LatentProblem",
     "build_problem",
     "make_planner",
+    "stock_budget",
     "plan_with",
     "quiet_ompl",
 ]
@@ -149,7 +150,8 @@ class LatentProblem:
         self.ss = oc.SimpleSetup(self.cspace)
         self.si = self.ss.getSpaceInformation()
         self.si.setPropagationStepSize(1.0)
-        self.si.setMinMaxControlDuration(1, 1)
+        # a control is held for min..max model steps, as ELAST's expansions are
+        self.si.setMinMaxControlDuration(int(cfg.min_duration), int(cfg.max_duration))
         self.propagator = LatentPropagator(model, cfg, self.controls)
         self.ss.setStatePropagator(self.propagator)
         self.ss.setStateValidityChecker(bounds_checker(self.space))
@@ -208,9 +210,11 @@ class LatentProblem:
         Args:
             time_limit: seconds; None for no time limit (stock planners then stop at
                 ``DEFAULT_MAX_TIME_S`` at the latest).
-            iteration_budget: stop a stock planner after this many propagations (None: the
-                ELAST budget ``cfg.n_iter``, for an equal-budget comparison). ELAST's own
-                budget is ``cfg.n_iter``; pass ``cfg.replace(n_iter=...)`` to change it.
+            iteration_budget: stop a stock planner after this many propagations (model
+                steps; None: ELAST's budget, ``cfg.n_iter`` expansions of
+                ``cfg.mean_duration`` steps on average, so ``round(n_iter * mean_duration)``:
+                an equal-budget comparison). ELAST's own budget is ``cfg.n_iter``; pass
+                ``cfg.replace(n_iter=...)`` to change it.
         """
         self._check_open()
         if self.planner is None:
@@ -218,7 +222,7 @@ class LatentProblem:
         self.ss.clear()
         prop = self.propagator
         is_elast = isinstance(self.planner, ELAST)
-        budget = int(self.cfg.n_iter if iteration_budget is None else iteration_budget)
+        budget = int(stock_budget(self.cfg) if iteration_budget is None else iteration_budget)
         limit = time_limit if time_limit is not None else (None if is_elast else DEFAULT_MAX_TIME_S)
         n0 = prop.n_calls
         t0 = time.perf_counter()
@@ -258,7 +262,10 @@ class LatentProblem:
         if not self.ss.haveSolutionPath():
             return self._failed(status, elapsed, n_nodes=n_nodes, n_iter=n_prop)
         n_controls = self.action_dim if self.controls is None else self.controls.dim
-        latents, actions, _ = path_to_arrays(self.ss.getSolutionPath(), self.dim, n_controls)
+        path = self.ss.getSolutionPath()
+        if self.cfg.max_duration > 1:
+            path.interpolate()  # one state per model step, as ELAST's paths are
+        latents, actions, _ = path_to_arrays(path, self.dim, n_controls)
         if self.controls is not None and len(actions):
             actions = self.controls.actions(latents[:-1], actions)
         exact = bool(self.ss.haveExactSolutionPath())
@@ -289,6 +296,12 @@ class LatentProblem:
     def _check_open(self) -> None:
         if self.ss is None:
             raise RuntimeError("this LatentProblem is closed")
+
+
+def stock_budget(cfg: ElastCfg) -> int:
+    """The propagations (model steps) a stock planner gets per query: what ELAST's
+    ``n_iter`` expansions cost on average (``n_iter`` with one-step expansions)."""
+    return int(round(cfg.n_iter * cfg.mean_duration))
 
 
 def build_problem(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,

@@ -18,6 +18,13 @@ import numpy as np
 __all__ = ["Calibration", "LatentModel", "calibrate"]
 
 
+#: appendix Table 3: r_neigh = 1.5 d_avg (choose-parent, rewiring, the default goal radius)
+#: and r_discard = 0.5 d_avg; ``ElastCfg.r_neigh_scale`` and ``r_discard_scale`` default to
+#: these
+R_NEIGH_SCALE = 1.5
+R_DISCARD_SCALE = 0.5
+
+
 @dataclass(frozen=True)
 class Calibration:
     """Data-derived constants the planner needs (docs/METHOD.md section 3).
@@ -43,13 +50,14 @@ class Calibration:
 
     @property
     def r_neigh(self) -> float:
-        """Neighbourhood radius for choose-parent and rewiring: 1.5 d_avg (appendix Table 3)."""
-        return 1.5 * self.d_avg
+        """Neighbourhood radius at Table 3's scale: ``R_NEIGH_SCALE`` d_avg (a planner with
+        another ``ElastCfg.r_neigh_scale`` uses its own)."""
+        return R_NEIGH_SCALE * self.d_avg
 
     @property
     def r_discard(self) -> float:
-        """New states closer than this to a tree node are discarded: 0.5 d_avg."""
-        return 0.5 * self.d_avg
+        """Discard radius at Table 3's scale: ``R_DISCARD_SCALE`` d_avg."""
+        return R_DISCARD_SCALE * self.d_avg
 
     def log_density_threshold(self, tau_t: float) -> float:
         """Threshold for tau_t percent; raises KeyError with the calibrated values listed."""

@@ -45,6 +45,8 @@ __all__ = [
     "RandomMLPModel",
     "ThinActionModel",
     "BandProposal",
+    "BlindPolicyModel",
+    "SlowStartModel",
     "calibration_from_transitions",
     "check_latent_model",
 ]
@@ -344,6 +346,45 @@ class ThinActionModel(FakeLatentModel):
         self.n_predicted = 0
         var = members.var(axis=0).mean(axis=1)
         return calibration_from_transitions(z, z_next, self.log_density(z, z_next), var)
+
+
+class SlowStartModel(FakeLatentModel):
+    """``FakeLatentModel`` whose steps are ``SLOW`` times as long below ``SLOW_BELOW`` in y,
+    where ``QUERY`` starts: the latent is compressed where the task starts (Button's hand),
+    while the calibration data's d_avg is set by the normal steps elsewhere. One step from
+    the start moves less than r_discard, so one-step expansions are all discarded; held
+    ones (``ElastCfg.max_duration`` > 1) get out."""
+
+    SLOW = 0.2
+    SLOW_BELOW = -0.45
+    QUERY = ((-0.8, -0.8), (-0.8, 0.7))
+
+    def query(self) -> tuple[np.ndarray, np.ndarray]:
+        """(z_start, z_goal) of ``QUERY``: (D,) float32 each."""
+        z = self.embed(np.asarray(self.QUERY, np.float64))
+        return z[0], z[1]
+
+    def speed(self, p: np.ndarray) -> np.ndarray:
+        """(B,) step length factor at positions (B, 2)."""
+        return np.where(p[:, 1] < self.SLOW_BELOW, self.SLOW, 1.0)
+
+    def predict(self, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a, np.float64) * self.speed(self.positions(z))[:, None]
+        return super().predict(z, a)
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        d = super().propose_action(z, z_next) / self.speed(self.positions(z))[:, None]
+        return np.clip(d, -1.0, 1.0).astype(np.float32)
+
+
+class BlindPolicyModel(FakeLatentModel):
+    """``FakeLatentModel`` whose one-step policy knows nothing (it always proposes the
+    centre of the action box), as where actions cannot be told apart from observed steps
+    (Button's lagging hand): the dynamics are exact, so the plan's own actions work where
+    the policy's do not (``MPCCfg.executor``)."""
+
+    def propose_action(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
+        return np.zeros((np.asarray(z).shape[0], self.action_dim), np.float32)
 
 
 class BandProposal:

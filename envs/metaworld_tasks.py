@@ -117,6 +117,17 @@ class MetaworldCfg:
     msaa_samples: int = 4
     """Multisampling of the offscreen buffer: 0 is about 1.5x faster to render but aliased,
     and the hand's 1 cm (about 1 px) steps then show only when they cross pixel edges."""
+    track_substeps: int | None = None
+    """None takes the task's ``default_track_substeps``. MuJoCo substeps after every Metaworld step, the hand's target held, so that the hand
+    gets where the action sent it before the next image. Metaworld's mocap-driven hand
+    lags its target (by 3.4 cm at full speed, a time constant of about four steps), so one
+    image does not show the state: under random actions a step's hand motion correlates
+    0.14-0.32 with its own action, and neither a one-step policy nor one-step dynamics can
+    be learned from images. With 40 substeps it correlates 0.99-1.0 and the hand moves
+    0.88-0.96 of the commanded a cm (docs/ENVIRONMENTS.md, "The hand's lag"); they cost
+    about 2 ms a step against 16 ms for the render. 0: Metaworld's own dynamics (Hammer's
+    default: its scripted policy, tuned to the lagging hand, then fails to grasp from every
+    start within the step limit)."""
     settle_steps: int = 15
     """Steps with the hand held still and the gripper open after Metaworld's reset, before an
     episode starts: Metaworld drops the hammer into the table top and it takes about 12
@@ -184,6 +195,8 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     mw_env: ClassVar[str] = ""
     mw_policy: ClassVar[str] = ""
     default_max_steps: ClassVar[int] = 75
+    default_track_substeps: ClassVar[int] = 40
+    """``MetaworldCfg.track_substeps`` when the config leaves it None."""
     difficulties: ClassVar[tuple[str, ...]] = ("hard",)
     default_difficulty: ClassVar[str] = "hard"
     context_names: ClassVar[tuple[str, ...]] = ()
@@ -202,6 +215,11 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._configure(cfg or MetaworldCfg(), overrides, render_mode, action_dim=4)
         cfg = self.cfg
         S = cfg.image_size
+        if cfg.track_substeps is None:  # resolved, so that datasets record the number
+            self.cfg = cfg = dataclasses.replace(cfg, track_substeps=self.default_track_substeps)
+        if int(cfg.track_substeps) != cfg.track_substeps or cfg.track_substeps < 0:
+            raise ValueError(f"track_substeps must be an integer >= 0, got {cfg.track_substeps!r}")
+        self.track_substeps = int(cfg.track_substeps)
         self.state_names: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper",
                                              *self.object_names)
         self._renderer = None
@@ -281,6 +299,13 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _sim_step(self, action: np.ndarray) -> None:
         obs, *_ = self._mw.step(np.clip(np.asarray(action, np.float32), -1.0, 1.0))
+        n = self.track_substeps
+        if n:  # the hand catches up with its target (the mocap and the grip held)
+            self._mj.mj_step(self._mw.model, self._mw.data, n)
+            # positions for the image and the state from the integrated qpos (mj_step leaves
+            # them one substep behind)
+            self._mj.mj_forward(self._mw.model, self._mw.data)
+            obs = self._mw._get_obs()
         self._mw_obs = np.asarray(obs, np.float64)
 
     def get_sim_state(self) -> np.ndarray:
@@ -528,6 +553,7 @@ class HammerEnv(MetaworldEnv):
     object_names = ("hammer_x", "hammer_y", "hammer_z", "hammer_qw", "hammer_qx",
                     "hammer_qy", "hammer_qz", "nail")
     motion_groups = {"hammer": (4, 5, 6), "nail": (11,)}
+    default_track_substeps = 0
     hand_box = ((-0.15, 0.40, 0.15), (0.15, 0.45, 0.25))
     camera = (150.0, -30.0, 1.05, (0.05, 0.62, 0.12))
     straight_grab = 1.0

@@ -4,7 +4,8 @@ A bundle is a directory::
 
     config.json        format, env id, the TrainCfg, shapes, sha256 of weights.pt
     weights.pt         state dicts of every module (torch.save)
-    calibration.json   docs/METHOD.md section 3: d_avg, r_neigh, r_discard, bounds, thresholds
+    calibration.json   docs/METHOD.md section 3: d_avg, bounds, thresholds (the radii are
+                       the planner's scales times d_avg)
     fingerprint.json   the training dataset's identity (env, seed, size, shard checksums)
     metrics/*.csv      per-step training metrics of every stage
     baselines/<kind>/  optional GCBC baselines trained beside it (``training.gcbc``)

@@ -127,7 +127,7 @@ def as_training_data(ds) -> TrainingData:
     cimg = getattr(ds, "context_images", None)
     meta = dict(getattr(ds, "meta", {}) or {})
     fp = {k: meta[k] for k in ("env_id", "seed", "episodes", "n_episodes", "horizon",
-                               "shards", "format_version") if k in meta}
+                               "shards", "format_version", "env_cfg") if k in meta}
     return TrainingData(obs, actions, None if ci is None else np.asarray(ci),
                         None if cimg is None else np.asarray(cimg),
                         env_id=str(getattr(ds, "env_id", meta.get("env_id", ""))),

@@ -313,7 +313,10 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
     _same_representation(src, representation, cfg)
     fp_path = src / "fingerprint.json"
     fp = read_json_object(fp_path, "model bundle") if fp_path.exists() else {}
-    if (fp or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id:
+    ours = dict(data.fingerprint or {})
+    if "env_cfg" not in (fp or {}):  # bundles from before fingerprints held the env's config
+        ours.pop("env_cfg", None)
+    if (fp or None) != (ours or None) or conf["env_id"] != data.env_id:
         raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
                           f"({conf['env_id']}); pass a bundle of this dataset")
     if sha256_file(src / "weights.pt") != conf["weights_sha256"]:

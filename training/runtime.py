@@ -29,21 +29,12 @@ class ModelCalibration:
     log_density_thresholds: dict[int, float] = field(default_factory=dict)
     variance_thresholds: dict[int, float] = field(default_factory=dict)
 
-    @property
-    def r_neigh(self) -> float:
-        return 1.5 * self.d_avg
-
-    @property
-    def r_discard(self) -> float:
-        return 0.5 * self.d_avg
-
     def to_dict(self) -> dict:
         return {"d_avg": self.d_avg, "z_low": self.z_low.tolist(),
                 "z_high": self.z_high.tolist(),
                 "log_density_thresholds": {str(k): v for k, v in
                                            self.log_density_thresholds.items()},
-                "variance_thresholds": {str(k): v for k, v in self.variance_thresholds.items()},
-                "r_neigh": self.r_neigh, "r_discard": self.r_discard}
+                "variance_thresholds": {str(k): v for k, v in self.variance_thresholds.items()}}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ModelCalibration":

@@ -11,6 +11,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from elast_ompl.protocols import R_DISCARD_SCALE, R_NEIGH_SCALE
+
 __all__ = ["ACTION_SAMPLERS", "PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
 
 TAU_T_CHOICES = (1, 2, 3, 5)
@@ -103,6 +105,24 @@ class ElastCfg:
         proposal_uniform_fraction: with a learned sampler, each expansion still draws its
             action uniformly with this probability, so the tree keeps exploring. 1.0 is
             uniform; 0.0 learned only.
+        min_duration, max_duration: how many model steps one expansion holds its sampled
+            action, drawn uniformly in [min_duration, max_duration] per expansion (OMPL's
+            min/max control duration; the stock planners in a LatentProblem get the same
+            range). 1, 1 is the paper's one-step expansion. A held expansion is tested step
+            by step (bounds, variance and density on every step: a held action is only as
+            valid as its worst step) and becomes one tree node; the path it returns lists
+            every step, so the MPC loop executes it unchanged. Edges made by choose-parent,
+            rewiring and the goal connection stay one policy step. Longer holds help where
+            one step moves the latent far less than r_discard (docs/PLANNER.md, "Held
+            expansions"): otherwise every expansion lands within r_discard of its parent and
+            the tree cannot leave its start. Too long: the tree cannot turn in narrow
+            places and compounding model error grows with every step of a hold.
+        step_cost: what each model step of an edge adds to its cost, in d_avg, on top of
+            its latent length (0: the paper's cost, latent length alone). Where the
+            latent is uneven (a step near the start moves it a fraction of what a step
+            elsewhere does) the shortest latent path can take many more steps than the
+            task allows; a step cost trades latent length for fewer steps. Too large:
+            paths take long latent detours that save a step.
         seed: seed of the planner's own random generator. Same seed, same model and same
             number of completed iterations: the same plan. The stock planners built by
             name in a LatentProblem are seeded from it too (``seed_ompl``).
@@ -115,8 +135,8 @@ class ElastCfg:
     tau_t: int = 2
     tau_e: int = 99
     goal_radius: float | None = None
-    r_neigh_scale: float = 1.5
-    r_discard_scale: float = 0.5
+    r_neigh_scale: float = R_NEIGH_SCALE
+    r_discard_scale: float = R_DISCARD_SCALE
     edge_replay_tol: float | None = 0.3
     batch_size: int = 64
     use_rejection: bool = True
@@ -125,6 +145,9 @@ class ElastCfg:
     index_dims: int = 4
     action_sampler: str = "uniform"
     proposal_uniform_fraction: float = 0.2
+    min_duration: int = 1
+    max_duration: int = 1
+    step_cost: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -162,6 +185,16 @@ class ElastCfg:
         if not 0.0 <= self.proposal_uniform_fraction <= 1.0:
             problems.append(f"proposal_uniform_fraction must lie in [0, 1], got "
                             f"{self.proposal_uniform_fraction!r}")
+        if not 0.0 <= self.step_cost < math.inf:
+            problems.append(f"step_cost must be non-negative and finite, got {self.step_cost!r}")
+        for name in ("min_duration", "max_duration"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                problems.append(f"{name} must be a positive integer (model steps), got {v!r}")
+        if (isinstance(self.min_duration, int) and isinstance(self.max_duration, int)
+                and self.min_duration > self.max_duration):
+            problems.append(f"min_duration ({self.min_duration}) must not exceed max_duration "
+                            f"({self.max_duration})")
         if self.index_dims not in range(7):
             problems.append(f"index_dims must be 0..6, got {self.index_dims!r}")
         if problems:
@@ -171,10 +204,18 @@ class ElastCfg:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    @property
+    def mean_duration(self) -> float:
+        """Expected model steps per expansion: what an expansion costs in propagations."""
+        return 0.5 * (self.min_duration + self.max_duration)
+
     @classmethod
     def for_env(cls, env: str, **overrides) -> ElastCfg:
-        """Table 3's n_iter for ``env`` (a short name such as "BlockS"), plus overrides."""
-        return cls(**{"n_iter": env_defaults(env).n_iter, **overrides})
+        """Table 3's n_iter for ``env`` (a short name such as "BlockS") and its control
+        durations, plus overrides."""
+        d = env_defaults(env)
+        return cls(**{"n_iter": d.n_iter, "min_duration": d.duration[0],
+                      "max_duration": d.duration[1], "step_cost": d.step_cost, **overrides})
 
 
 @dataclass(frozen=True)
@@ -187,12 +228,19 @@ class EnvDefaults:
         n_max: environment steps before an episode fails (Table 6).
         feedback: the MPC loop's execution feedback is on by default (``MPCCfg.feedback``;
             ours, not the appendix's: where the model cannot know the whole scene).
+        duration: (min, max) model steps an expansion holds its action
+            (``ElastCfg.min_duration``, ``max_duration``; ours, the paper's is (1, 1)).
+        step_cost: ``ElastCfg.step_cost`` (ours; the paper's is 0).
+        executor: ``MPCCfg.executor``, "policy" (the paper's) or "plan" (ours).
     """
 
     n_iter: int
     n_replan: int
     n_max: int
     feedback: bool = False
+    duration: tuple[int, int] = (1, 1)
+    step_cost: float = 0.0
+    executor: str = "policy"
 
 
 # Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of

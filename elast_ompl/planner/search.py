@@ -10,7 +10,10 @@ runs here for ``batch_size`` candidates at a time (``step``):
 
 1. ``select_node``: B nodes from the tree as it was before the batch;
 2. ``sample_actions`` (uniform, or the learned proposal: ``planner/actions.py``), then
-   ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction);
+   ``expand``: one ``predict`` call; bounds and variance tests (free with the prediction).
+   With held expansions (``ElastCfg.max_duration`` > 1) ``expand_held`` holds each action
+   for its drawn number of steps, one ``predict`` call per step, and the density test of
+   step 4 scores every step of a hold;
 3. ``discard_close``: one index call against the tree (``RadiusIndex.query_discard``):
    candidates within r_discard of a node are dropped, and only the others (about 1 in 8
    on BlockS) get their neighbour lists within r_neigh;
@@ -130,10 +133,18 @@ class ElastSearch:
             raise ValueError(f"the model's calibration has d_avg = {d_avg}; it must be > 0")
         self.r_neigh = cfg.r_neigh_scale * d_avg
         self.r_discard = cfg.r_discard_scale * d_avg
+        # what one model step adds to an edge's cost, on top of its latent length
+        self.step_pen = float(cfg.step_cost) * d_avg
         radius = goal_radius if goal_radius is not None else cfg.goal_radius
         self.goal_radius = float(radius) if radius is not None else self.r_neigh
         self.eps = 1e-7 * self.r_neigh  # a cost must drop by more than this to count
         self.rng = np.random.default_rng(cfg.seed)
+        # held expansions: each holds its action for a duration in [min, max] model steps
+        self.min_duration, self.max_duration = int(cfg.min_duration), int(cfg.max_duration)
+        self.held = self.max_duration > 1
+        self._chain = np.zeros((1, 0, self.dim), np.float32)  # the last batch's held steps
+        self._dur = _E
+        self._chain_len = np.zeros(0, np.float64)
         # rng.uniform(low, high) is low + (high - low) * rng.random(): the same stream and
         # values, without uniform's per-call broadcasting overhead
         self._act_low = ck.action_low.astype(np.float64)
@@ -184,14 +195,24 @@ class ElastSearch:
         n0 = self.tree.n
         parents = self.select_node(b)
         actions = self.sample_actions(parents)
-        z_new, ok = self.expand(parents, actions)
+        if self.held:
+            z_new, ok = self.expand_held(parents, actions, self.sample_durations(b))
+        else:
+            z_new, ok = self.expand(parents, actions)
         self.n_iter_done += b
         cand, near = self.discard_close(z_new, ok)
         cand, near = self.reject_improbable(parents, z_new, cand, near)
         kept, pairs = self.discard_within_batch(z_new, cand, near)
         if kept.size == 0:
             return
-        self.insert(n0, z_new.take(kept, 0), parents.take(kept), actions.take(kept, 0), pairs)
+        lengths = via = None
+        if self.held:
+            lengths = self._chain_len.take(kept)
+            chain = self._chain
+            via = [chain[1:d, c].copy() if d > 1 else None
+                   for c, d in zip(kept.tolist(), self._dur.take(kept).tolist())]
+        self.insert(n0, z_new.take(kept, 0), parents.take(kept), actions.take(kept, 0), pairs,
+                    lengths=lengths, via=via)
         self.index.add(self.tree.states, self.tree.n)
 
     # --- one helper per step of the method --------------------------------------------
@@ -218,6 +239,45 @@ class ElastSearch:
             self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
             self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
         return exp.z_next, ok
+
+    def sample_durations(self, b: int) -> np.ndarray:
+        """Step 2a of a held expansion: b durations uniform in [min, max] model steps (no
+        draw when the two are equal)."""
+        if self.min_duration == self.max_duration:
+            return np.full(b, self.max_duration, np.int64)
+        return self.rng.integers(self.min_duration, self.max_duration + 1, b)
+
+    def expand_held(self, parents: np.ndarray, actions: np.ndarray, dur: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Steps 2-3a for held expansions: hold each action for ``dur`` steps of the ensemble
+        mean; a hold is rejected at its first step out of bounds or above the variance
+        threshold. Keeps the steps (``_chain``: (max + 1, B, D), a finished hold's last state
+        copied forward), the durations and the holds' latent lengths for the density test
+        and insertion."""
+        ck = self.checker
+        z0 = self.tree.states.take(parents, 0)
+        b, dmax = z0.shape[0], int(dur.max())
+        chain = np.empty((dmax + 1, b, self.dim), np.float32)
+        chain[0] = z0
+        ok = np.ones(b, bool)
+        length = np.zeros(b, np.float64)
+        for s in range(dmax):
+            chain[s + 1] = chain[s]
+            live = np.flatnonzero(ok & (dur > s))
+            if live.size == 0:
+                break
+            exp = ck.propagate(chain[s].take(live, 0), actions.take(live, 0))
+            good = exp.valid
+            if np.count_nonzero(good) < good.size:
+                counts = np.bincount(exp.reason, minlength=4).tolist()
+                self.n_rejected[REJECT_BOUNDS] += counts[REJECT_BOUNDS]
+                self.n_rejected[REJECT_VARIANCE] += counts[REJECT_VARIANCE]
+                ok[live[~good]] = False
+            diff = exp.z_next - chain[s].take(live, 0)
+            length[live] += np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+            chain[s + 1, live] = exp.z_next
+        self._chain, self._dur, self._chain_len = chain, dur, length
+        return chain[dmax], ok
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
                       ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -248,15 +308,34 @@ class ElastSearch:
         inserted."""
         if cand.size == 0:
             return cand, near
-        z_from, z_to = self.tree.states.take(parents.take(cand), 0), z_new.take(cand, 0)
+        if self.held:  # every step of every hold: one call, then all steps must pass
+            dur = self._dur.take(cand)
+            step, row = (np.arange(int(dur.max()))[:, None] < dur[None, :]).nonzero()
+            at = cand.take(row)
+            z_from, z_to = self._chain[step, at], self._chain[step + 1, at]
+        else:
+            row = None
+            z_from, z_to = self.tree.states.take(parents.take(cand), 0), z_new.take(cand, 0)
         ok = self.checker.density_ok(z_from, z_to)
+        if row is not None:
+            bad = np.zeros(cand.size, bool)
+            bad[row.take(np.flatnonzero(~ok))] = True
+            ok = ~bad
+            keep_pair = ok.take(row)
         n_bad = cand.size - np.count_nonzero(ok)
         self.n_rejected[REJECT_DENSITY] += n_bad
         if self.checker.validity is not None:  # the user's checks, on what is left
-            live = np.flatnonzero(ok)
-            user = self.checker.user_ok(z_from[live], z_to[live])
-            ok[live[~user]] = False
-            self.n_rejected[REJECT_INVALID] += int(np.count_nonzero(~user))
+            if row is None:
+                live = np.flatnonzero(ok)
+                user = self.checker.user_ok(z_from[live], z_to[live])
+                ok[live[~user]] = False
+                self.n_rejected[REJECT_INVALID] += int(np.count_nonzero(~user))
+            else:
+                live = np.flatnonzero(keep_pair)
+                user = self.checker.user_ok(z_from[live], z_to[live])
+                bad_rows = np.unique(row.take(live[~user]))
+                ok[bad_rows] = False
+                self.n_rejected[REJECT_INVALID] += int(bad_rows.size)
             n_bad = cand.size - np.count_nonzero(ok)
         if n_bad == 0:
             return cand, near
@@ -315,17 +394,29 @@ class ElastSearch:
         return cand, (pk, pj, pd)
 
     def insert(self, n0: int, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
-               pairs: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+               pairs: tuple[np.ndarray, np.ndarray, np.ndarray],
+               lengths: np.ndarray | None = None,
+               via: list[np.ndarray | None] | None = None) -> None:
         """Step 4 (and 5): insert the kept nodes in order, each with choose-parent and
-        rewiring; then record which of them connect to z_goal."""
+        rewiring; then record which of them connect to z_goal. Held expansions pass their
+        latent lengths (the sum over their steps) and intermediate latents ``via``."""
         tree, ck, eps = self.tree, self.checker, self.eps
         pk, pj, pd = pairs
+        if self.step_pen:  # a policy edge is one step
+            pd = pd + np.float32(self.step_pen)
         k_n = zk.shape[0]
         if n0 + k_n + 1 > tree.states.shape[0]:
             tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
         states = tree.states
-        diff = zk - states.take(exp_parent, 0)
-        d_exp = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        if lengths is None:
+            diff = zk - states.take(exp_parent, 0)
+            d_exp = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+        else:
+            d_exp = np.asarray(lengths, np.float64)
+        if self.step_pen:
+            steps = 1.0 if via is None else np.array([1.0 if v is None else len(v) + 1.0
+                                                       for v in via])
+            d_exp = d_exp + self.step_pen * steps
         diff = zk - self.z_goal
         d_goal = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         near_goal = (d_goal <= self.goal_radius).nonzero()[0]
@@ -360,21 +451,22 @@ class ElastSearch:
         if np.count_nonzero(valid) > np.count_nonzero(valid[:n_goal]):
             self._insert_sequential(zk, exp_parent, actions, d_exp, pk, pj, pd, cp[cp_ok],
                                     edge_act[n_goal: n_goal + n_cp][cp_ok], rw[rw_ok],
-                                    edge_act[n_goal + n_cp:][rw_ok])
+                                    edge_act[n_goal + n_cp:][rw_ok], via)
         else:  # nothing to choose or rewire: every node keeps its propagated parent
-            tree.add_many(zk, exp_parent, actions, EdgeKind.PROPAGATED, d_exp)
+            tree.add_many(zk, exp_parent, actions, EdgeKind.PROPAGATED, d_exp, via)
         self.selector.add_nodes(zk, n0 + pk, pj, d_goal)
         g_ok = valid[:n_goal]
         if n_goal and np.count_nonzero(g_ok):
             for k, a in zip(near_goal[g_ok].tolist(), edge_act[:n_goal][g_ok]):
                 self.goal_nodes.append(n0 + k)
-                self.goal_len.append(float(d_goal[k]))
+                self.goal_len.append(float(d_goal[k]) + self.step_pen)
                 self.goal_action.append(a)
 
     def _insert_sequential(self, zk: np.ndarray, exp_parent: np.ndarray, actions: np.ndarray,
                            d_exp: np.ndarray, pk: np.ndarray, pj: np.ndarray, pd: np.ndarray,
                            cp_sel: np.ndarray, cp_act: np.ndarray,
-                           rw_sel: np.ndarray, rw_act: np.ndarray) -> None:
+                           rw_sel: np.ndarray, rw_act: np.ndarray,
+                           via: list[np.ndarray | None] | None = None) -> None:
         """Add the K new nodes one at a time in insertion order, each with choose-parent
         over its valid parent candidates ``cp_sel`` and rewiring over its valid rewire
         candidates ``rw_sel`` (indices into the pairs, sorted by new node), with the
@@ -397,7 +489,8 @@ class ElastSearch:
                     cp_act[a0:a1], eps)
             else:
                 parent, elen, act, kind = parents[k], lengths[k], actions[k], EdgeKind.PROPAGATED
-            i = tree.add(zk[k], parent, act, kind, elen)
+            held = via[k] if via is not None and kind == EdgeKind.PROPAGATED else None
+            i = tree.add(zk[k], parent, act, kind, elen, held)
             b0, b1 = rw_rows[k], rw_rows[k + 1]
             if b1 > b0:
                 self.n_rewired += rewire(tree, i, rw_j[b0:b1], rw_d[b0:b1], rw_act[b0:b1], eps)
@@ -418,7 +511,7 @@ class ElastSearch:
         self.n_edge_checks += int(valid.size)
         for node, dist, a in zip(nodes[near][valid], d[near][valid], act[valid]):
             self.goal_nodes.append(int(node))
-            self.goal_len.append(float(dist))
+            self.goal_len.append(float(dist) + self.step_pen)
             self.goal_action.append(a)
 
     # --- solutions --------------------------------------------------------------------
@@ -459,16 +552,15 @@ class ElastSearch:
         gi, total = self.best_goal()
         if gi >= 0:
             node = self.goal_nodes[gi]
-            path = tree.path_to(node)
-            latents = np.vstack([tree.states[path], self.z_goal[None]])
-            actions = np.vstack([tree.action[path[1:]], self.goal_action[gi][None]])
-            kinds = np.append(tree.kind[path[1:]], np.int8(EdgeKind.GOAL)).astype(np.int8)
+            lat, act, kind = tree.edge_steps(tree.path_to(node))
+            latents = np.vstack([lat, self.z_goal[None]])
+            actions = np.vstack([act, self.goal_action[gi][None]])
+            kinds = np.append(kind, np.int8(EdgeKind.GOAL)).astype(np.int8)
             status, cost, gdist, msg = PlanStatus.EXACT, total, 0.0, ""
         else:
             node = self.selector.closest
-            path = tree.path_to(node)
-            latents, actions = tree.states[path], tree.action[path[1:]]
-            kinds = tree.kind[path[1:]].astype(np.int8)
+            latents, actions, kinds = tree.edge_steps(tree.path_to(node))
+            kinds = kinds.astype(np.int8)
             cost, gdist = float(tree.cost[node]), float(self.selector.closest_dist)
             if node == 0:
                 status = PlanStatus.TIMEOUT

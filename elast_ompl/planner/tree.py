@@ -2,7 +2,9 @@
 
 Node ``i`` has a latent ``states[i]``, a ``parent[i]`` (-1 for the root), the ``action[i]``
 that leads from its parent to it, the ``kind[i]`` of that edge, its length and the
-cost-to-come (sum of latent Euclidean edge lengths from the root). Children are kept in
+cost-to-come (sum of latent Euclidean edge lengths from the root), and the ``duration[i]``
+of that edge in model steps: a held expansion (``ElastCfg.max_duration`` > 1) is one edge of
+several steps, whose intermediate latents are kept in ``via[i]``. Children are kept in
 Python lists (``children``), so re-parenting is O(degree) and a cost change reaches every
 descendant in O(subtree).
 """
@@ -39,6 +41,8 @@ class TreeSnapshot:
         edge_length: (N,) float64 latent length of that edge.
         neighbour_count: (N,) int32 tree nodes within r_neigh, the node itself included
             (the sparse-selection weight is its inverse).
+        duration: (N,) int16 model steps of that edge (1 at the root and for one-step
+            edges).
     """
 
     states: np.ndarray
@@ -48,6 +52,7 @@ class TreeSnapshot:
     kind: np.ndarray
     edge_length: np.ndarray
     neighbour_count: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    duration: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int16))
 
     @property
     def n_nodes(self) -> int:
@@ -73,7 +78,7 @@ class Tree:
         dim: latent dimension D; action_dim: A; capacity: initial number of node slots.
     """
 
-    _FIELDS = ("states", "action", "parent", "kind", "cost", "edge_length")
+    _FIELDS = ("states", "action", "parent", "kind", "cost", "edge_length", "duration")
 
     def __init__(self, dim: int, action_dim: int, capacity: int = 1024):
         self.dim, self.action_dim = dim, action_dim
@@ -85,6 +90,9 @@ class Tree:
         self.kind = np.zeros(cap, np.int8)
         self.cost = np.zeros(cap, np.float64)
         self.edge_length = np.zeros(cap, np.float64)
+        self.duration = np.ones(cap, np.int16)
+        # node -> (duration - 1, D) latents between its parent and it (held edges only)
+        self.via: dict[int, np.ndarray] = {}
         self.children: list[list[int]] = []
 
     @property
@@ -100,7 +108,7 @@ class Tree:
             cap *= 2
         for name in self._FIELDS:
             old = getattr(self, name)
-            fill = -1 if name == "parent" else 0
+            fill = {"parent": -1, "duration": 1}.get(name, 0)
             new = np.full((cap,) + old.shape[1:], fill, old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
@@ -116,8 +124,9 @@ class Tree:
         return 0
 
     def add(self, z: np.ndarray, parent: int, action: np.ndarray, kind: int,
-            edge_length: float) -> int:
-        """Append a node under ``parent``; returns its index."""
+            edge_length: float, via: np.ndarray | None = None) -> int:
+        """Append a node under ``parent``; returns its index. ``via``: the (k, D) latents
+        between parent and node of a held edge of k + 1 steps (None: one step)."""
         i = self.n
         if i >= self.states.shape[0]:
             self.reserve(i + 1)
@@ -127,14 +136,24 @@ class Tree:
         self.edge_length[i] = edge_length
         self.cost[i] = self.cost[parent] + edge_length
         self.parent[i] = parent
+        self._set_via(i, via)
         self.children[parent].append(i)
         self.children.append([])
         self.n = i + 1
         return i
 
+    def _set_via(self, i: int, via: np.ndarray | None) -> None:
+        if via is None or len(via) == 0:
+            self.duration[i] = 1
+            self.via.pop(i, None)
+        else:
+            self.duration[i] = len(via) + 1
+            self.via[i] = via
+
     def add_many(self, z: np.ndarray, parents: np.ndarray, actions: np.ndarray, kind: int,
-                 edge_length: np.ndarray) -> None:
-        """Append K nodes at once; every parent must already be in the tree."""
+                 edge_length: np.ndarray, via: list[np.ndarray | None] | None = None) -> None:
+        """Append K nodes at once; every parent must already be in the tree. ``via``: per
+        node, as in ``add`` (None: every edge one step)."""
         k = z.shape[0]
         i0 = self.n
         self.reserve(i0 + k)
@@ -145,6 +164,9 @@ class Tree:
         self.edge_length[sl] = edge_length
         self.cost[sl] = self.cost[parents] + edge_length
         self.parent[sl] = parents
+        if via is not None:
+            for i, v in enumerate(via, start=i0):
+                self._set_via(i, v)
         ch = self.children
         for i, p in enumerate(parents.tolist(), start=i0):
             ch[p].append(i)
@@ -168,6 +190,7 @@ class Tree:
         self.action[i] = action
         self.kind[i] = EdgeKind.REWIRED
         self.edge_length[i] = edge_length
+        self._set_via(i, None)
         cost[i] = new_cost
         self._shift_subtree_cost(i, delta)
         return delta
@@ -199,6 +222,23 @@ class Tree:
                 raise RuntimeError("the tree has a cycle (a bug): path longer than the tree")
         return np.asarray(out[::-1], np.int64)
 
+    def edge_steps(self, path: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A root-to-node ``path`` step by step: (L, D) latents, (L-1, A) actions and
+        (L-1,) edge kinds, a held edge of k steps listed as its k steps."""
+        nodes = path[1:].tolist()
+        if not any(i in self.via for i in nodes):
+            return (self.states[path], self.action[path[1:]], self.kind[path[1:]])
+        lat, act, kind = [self.states[path[:1]]], [], []
+        for i in nodes:
+            v = self.via.get(i)
+            k = 1 if v is None else len(v) + 1
+            if v is not None:
+                lat.append(v)
+            lat.append(self.states[i:i + 1])
+            act.append(np.repeat(self.action[i:i + 1], k, 0))
+            kind.append(np.full(k, self.kind[i], np.int8))
+        return np.vstack(lat), np.vstack(act), np.concatenate(kind)
+
     def subtree(self, i: int) -> np.ndarray:
         """Indices of ``i`` and all its descendants."""
         out, stack = [], [int(i)]
@@ -219,6 +259,11 @@ class Tree:
         expect[0] = 0.0
         assert np.allclose(self.cost[:n], expect, atol=atol), "cost != parent cost + edge"
         assert len(self.children) == n, "one child list per node"
+        held = np.flatnonzero(self.duration[:n] > 1)
+        assert set(held.tolist()) == set(self.via), "duration > 1 exactly where via is set"
+        for i in held.tolist():
+            assert len(self.via[i]) == self.duration[i] - 1, "via has duration - 1 latents"
+            assert self.kind[i] == EdgeKind.PROPAGATED, "only propagated edges are held"
         for u in range(n):
             for c in self.children[u]:
                 assert par[c] == u, "a child list disagrees with parent[]"
@@ -234,5 +279,6 @@ class Tree:
             states=self.states[:n].copy(), parent=self.parent[:n].copy(),
             cost=self.cost[:n].copy(), action=self.action[:n].copy(),
             kind=self.kind[:n].copy(), edge_length=self.edge_length[:n].copy(),
+            duration=self.duration[:n].copy(),
             neighbour_count=(np.zeros(n, np.int32) if neighbour_count is None
                              else np.asarray(neighbour_count[:n], np.int32).copy()))

@@ -158,3 +158,25 @@ def test_step_limits_agree_with_the_classes():
         except ImportError:  # metaworld or mujoco not installed
             continue
         assert klass.default_max_steps == envs.STEP_LIMITS[short], short
+
+
+def test_gymnasium_makes_every_env_by_module_prefix_in_a_fresh_interpreter():
+    """gymnasium 1.x dropped plugin entry points (registration happens on import); its own
+    ``module:id`` form imports the registrations: no ``import envs`` needed first."""
+    import subprocess
+    import sys
+    code = ("import gymnasium as gym\n"
+            "import sys\n"
+            "assert 'envs' not in sys.modules\n"
+            "env = gym.make('envs:elast/BlockS-v0')\n"
+            "obs, _ = env.reset(seed=0)\n"
+            "assert obs.shape == (64, 64, 3)\n"
+            "env.close()\n"
+            "import envs\n"
+            "ids = [i for i in gym.registry if i.startswith('elast/')]\n"
+            "want = {**envs.ENV_IDS, **envs.ARM_IDS, **envs.METAWORLD_IDS, **envs.CABLE_IDS}\n"
+            "assert sorted(ids) == sorted(want.values()), ids\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr

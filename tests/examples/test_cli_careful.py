@@ -43,6 +43,18 @@ REFUSALS = [
      "samples no actions"),
     (["evaluate", "BlockS", "--action-sampler", "thin"], 2, "--action-sampler: invalid choice"),
     (["evaluate", "BlockS", "--proposal-uniform-fraction", "1.5"], 2, "must lie in [0, 1]"),
+    (["evaluate", "BlockS", "--control-duration", "0"], 2, "give N or MIN-MAX model steps"),
+    (["evaluate", "BlockS", "--control-duration", "5-2"], 2, "with MIN <= MAX"),
+    (["evaluate", "BlockS", "--control-duration", "two"], 2, "give N or MIN-MAX"),
+    (["evaluate", "BlockS", "--step-cost", "-1"], 2, "--step-cost: must be >= 0"),
+    (["evaluate", "BlockS", "--executor", "teleport"], 2, "--executor: invalid choice"),
+    (["evaluate", "BlockS", "--n-replan", "0"], 2, "--n-replan: must be >= 1"),
+    (["evaluate", "BlockS", "--planner", "cem", "--control-duration", "3"], 2,
+     "the cem baseline grows no tree"),
+    (["evaluate", "BlockS", "--planner", "gcbc", "--executor", "plan"], 2,
+     "executes its own actions"),
+    (["benchmark", "BlockS", "--executor", "plan", "--out", "b"], 2,
+     "--executor belongs to MPC episodes"),
 ]
 
 
@@ -129,4 +141,5 @@ def test_learned_actions_without_a_proposal_are_refused_before_work(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert rc == 1 and err.startswith("error: --action-sampler learned") and "\n" not in err
     assert "elast train-proposal" in err and not out.exists()
+
 

@@ -169,3 +169,27 @@ def test_shortcut_one_steers_to_every_waypoint(fake):
 def test_mpc_cfg_refuses_counts_below_one(field):
     with pytest.raises(ValueError, match=field):
         MPCCfg(**{field: 0})
+
+
+def test_the_plan_executor_acts_where_the_policy_knows_nothing():
+    """A blind policy (always the box's centre) cannot follow any path; the plan's own
+    actions do what the model predicted (``MPCCfg.executor="plan"``)."""
+    from elast_ompl.testing import BlindPolicyModel
+    blind = BlindPolicyModel()
+    # success within the planner's goal radius (1.5 d_avg, about 0.16): the last edge into
+    # z_goal is the policy's, and a blind policy cannot close a tighter gap
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(-0.6, 0.3), success_radius=0.2)
+    base = MPCCfg(n_replan=10, n_max=40, planner=ElastCfg(n_iter=3000))
+    pol = run_episode(env, blind, env.goal_image(), base)
+    assert not pol.success and np.abs(pol.actions).max() == 0.0
+    res = run_episode(env, blind, env.goal_image(), base.replace(executor="plan"))
+    assert res.success, res.messages
+    # open loop between replans: the first steps are the first plan's own actions
+    k = min(10, len(res.plans[0].actions), res.steps)
+    np.testing.assert_allclose(res.actions[:k], res.plans[0].actions[:k], atol=1e-6)
+    assert all(b - a <= 10 for a, b in zip(res.plan_steps, res.plan_steps[1:]))
+
+
+def test_an_unknown_executor_is_refused():
+    with pytest.raises(ValueError, match="executor must be one of"):
+        MPCCfg(executor="teleport")

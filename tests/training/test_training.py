@@ -111,7 +111,8 @@ def test_bundle_round_trip(tiny_bundle, dot_data):
     assert set(cal.log_density_thresholds) == {1, 2, 3, 5}
     assert set(cal.variance_thresholds) == {95, 98, 99}
     assert cal.d_avg > 0 and np.all(cal.z_low < cal.z_high)
-    assert cal.r_neigh == pytest.approx(1.5 * cal.d_avg)
+    from elast_ompl.protocols import Calibration
+    assert Calibration.from_any(cal).r_neigh == pytest.approx(1.5 * cal.d_avg)
     # thresholds reject about tau_t percent of the training transitions
     zz = model.encode(dot_data.obs.reshape(-1, 64, 64, 3)).reshape(30, 9, 16)
     logd = model.log_density(zz[:, :-1].reshape(-1, 16), zz[:, 1:].reshape(-1, 16))

@@ -1,0 +1,39 @@
+"""A model whose training data came from other settings of its environment is refused with
+what differs and what to do (``elast_cli.common.check_trained_dynamics``)."""
+
+import dataclasses
+import json
+
+import pytest
+
+import envs
+from elast_cli.common import CommandError, check_trained_dynamics
+
+
+@pytest.fixture
+def env():
+    e = envs.make("BlockS")
+    yield e
+    e.close()
+
+
+def write_fp(path, env_cfg):
+    path.mkdir(parents=True, exist_ok=True)
+    fp = {"env_id": "elast/BlockS-v0", "seed": 0}
+    if env_cfg is not None:
+        fp["env_cfg"] = env_cfg
+    (path / "fingerprint.json").write_text(json.dumps(fp))
+
+
+def test_other_env_settings_are_refused_and_the_same_pass(tmp_path, env):
+    cfg = json.loads(json.dumps(dataclasses.asdict(env.unwrapped.cfg)))
+    write_fp(tmp_path / "same", {**cfg, "data_policy": "another"})  # the data policy may differ
+    check_trained_dynamics(tmp_path / "same", env, "elast/BlockS-v0")
+    write_fp(tmp_path / "old", None)  # bundles from before fingerprints held the config
+    check_trained_dynamics(tmp_path / "old", env, "elast/BlockS-v0")
+    write_fp(tmp_path / "other", {**cfg, "image_size": 32})
+    with pytest.raises(CommandError) as e:
+        check_trained_dynamics(tmp_path / "other", env, "elast/BlockS-v0")
+    msg = str(e.value)
+    assert "image_size=32" in msg and f"image_size={cfg['image_size']}" in msg
+    assert "elast collect BlockS" in msg and "\n" not in msg
