@@ -191,9 +191,10 @@ def load_model(env_id: str, model: str | None, action_sampler: str | None = None
 
 def check_trained_dynamics(model_path: str | Path, env, env_id: str) -> None:
     """Refuse a model whose training data came from other settings of ``env`` (its
-    fingerprint's ``env_cfg``; the data policy aside): a Metaworld model trained with the
-    lagging hand (``track_substeps`` 0) plans nothing useful for the tracking hand. Bundles
-    from before fingerprints held the config pass."""
+    fingerprint's ``env_cfg``, read with ``envs.base.settings_differ``; the data policy
+    aside): a Metaworld model trained with the lagging hand (``track_substeps`` 0) plans
+    nothing useful for the tracking hand. Bundles from before fingerprints held the config
+    pass."""
     path = Path(model_path)
     try:
         trained = json.loads((path / "fingerprint.json").read_text()).get("env_cfg")
@@ -202,11 +203,11 @@ def check_trained_dynamics(model_path: str | Path, env, env_id: str) -> None:
     cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
     if not trained or cfg is None or not dataclasses.is_dataclass(cfg):
         return
+    from envs.base import LEGACY_CFG_DEFAULTS, settings_differ
     now = json.loads(json.dumps(dataclasses.asdict(cfg)))
-    diff = sorted(k for k in set(trained) | set(now)
-                  if k != "data_policy" and trained.get(k) != now.get(k))
+    diff = settings_differ(trained, now, ignore=("data_policy",))
     if diff:
-        was = ", ".join(f"{k}={trained.get(k)!r}" for k in diff)
+        was = ", ".join(f"{k}={trained.get(k, LEGACY_CFG_DEFAULTS.get(k))!r}" for k in diff)
         has = ", ".join(f"{k}={now.get(k)!r}" for k in diff)
         name = short_name(env_id)
         raise CommandError(f"{path} was trained on data collected with {was}; this "

@@ -271,10 +271,10 @@ def cmd_plan(args) -> None:
                   feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
-    out.mkdir(parents=True, exist_ok=True)
-    single_thread()
     env = envs.make(env_id)
     _check_dynamics(args.model, env, env_id)
+    out.mkdir(parents=True, exist_ok=True)
+    single_thread()
     case_seed = args.seed if args.case is None else args.seed * 100_000 + args.case
     try:
         task, ep, dist = run_case(env, model, planner, cfg, case_seed, args.difficulty,
@@ -393,13 +393,17 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
     import envs
     cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, shortcut=shortcut,
                   **planner_overrides)
-    done = case_log.load() if case_log is not None else {}
-    if case_log is not None:
-        case_log.start()
-    single_thread()
     env = envs.make(env_id)
-    if model_path is not None:
-        _check_dynamics(model_path, env, env_id)
+    try:
+        if model_path is not None:  # before the case log is touched
+            check_trained_dynamics(model_path, env, env_id)
+        done = case_log.load() if case_log is not None else {}
+        if case_log is not None:
+            case_log.start()
+    except BaseException:
+        env.close()
+        raise
+    single_thread()
     rows: list[CaseResult] = []
     t0 = time.perf_counter()
     try:
@@ -454,11 +458,11 @@ def _check_ablation(planner: str, args) -> None:
     if getattr(args, "proposal_uniform_fraction", None) is not None and planner in BASELINES:
         raise UsageError(f"--proposal-uniform-fraction mixes the tree planners' expansion "
                          f"actions; it does not apply to the {planner} baseline")
-    for flag in ("control_duration", "step_cost", "executor"):
+    for flag in ("control_duration", "step_cost", "executor", "n_replan"):
         if getattr(args, flag, None) is not None and planner in BASELINES:
             raise UsageError(f"--{flag.replace('_', '-')} applies to the tree planners (ELAST, "
                              f"rrt, est, kpiece); the {planner} baseline grows no tree and "
-                             f"executes its own actions")
+                             f"executes and replans on its own schedule (Table 7)")
     if getattr(args, "shortcut", None) is not None and planner in BASELINES:
         raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
                          f"kpiece); the {planner} baseline executes its own actions")

@@ -138,6 +138,7 @@ class LatentProblem:
         self.z_goal = as_latent("z_goal", z_goal, self.dim)
         self.goal_radius = (float(cfg.goal_radius) if cfg.goal_radius is not None
                             else cfg.r_neigh_scale * float(cal.d_avg))
+        self._step_pen = float(cfg.step_cost) * float(cal.d_avg)
         self.space = make_state_space(cal, self.dim)
         # with a learned action sampler every planner's controls are the proposal's noise
         # (the stock planners sample them uniformly; the propagator maps them to actions)
@@ -278,7 +279,8 @@ class LatentProblem:
         msg = "" if exact else f"goal not reached: the path ends {gdist:.4g} from z_goal"
         return PlanResult(
             status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE, latents=latents,
-            actions=actions, edge_kinds=np.ones(len(actions), np.int8), cost=float(seg.sum()),
+            actions=actions, edge_kinds=np.ones(len(actions), np.int8),
+            cost=float(seg.sum()) + self._step_pen * len(actions),  # ELAST's cost of the path
             goal_distance=gdist, n_nodes=n_nodes, n_iter_done=n_prop,
             n_rejected_density=0, time_s=elapsed, planner=self.planner_name or "stock",
             message=msg, replay_error=replay)
@@ -321,8 +323,8 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
     Fair comparison: every planner sees the same start, goal radius, propagator and
     rejection. With ``time_limit`` all get that time (ELAST stops earlier once its
     ``cfg.n_iter`` iterations are done); without it, the stock planners get
-    ``iteration_budget`` propagations (default ``cfg.n_iter``), ELAST ``cfg.n_iter``
-    candidate expansions.
+    ``iteration_budget`` propagations (default ``stock_budget(cfg)``: ELAST's model steps,
+    ``cfg.n_iter`` with one-step expansions), ELAST ``cfg.n_iter`` candidate expansions.
 
     Args:
         quiet: lower OMPL's console output to warnings (a global OMPL setting).

@@ -11,6 +11,27 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+#: env settings added after datasets were first recorded, with the value data recorded
+#: before them was collected with (a recorded ``env_cfg`` without the key ran with it)
+LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0}
+
+
+def settings_differ(recorded: dict, now: dict, ignore: tuple[str, ...] = ()) -> list[str]:
+    """The settings of ``now`` (an env config as a JSON dict) that a ``recorded`` one does
+    not share: a key the record lacks takes its ``LEGACY_CFG_DEFAULTS`` value (or is not
+    compared when it has none); keys only in the record (settings since removed) are not
+    compared."""
+    out = []
+    for k, v in now.items():
+        if k in ignore:
+            continue
+        if k in recorded:
+            if recorded[k] != v:
+                out.append(k)
+        elif k in LEGACY_CFG_DEFAULTS and LEGACY_CFG_DEFAULTS[k] != v:
+            out.append(k)
+    return sorted(out)
+
 
 class ImageEnvMixin:
     """Mixed in before ``gym.Env``; the env keeps its last observation in ``self._obs``."""

@@ -63,6 +63,8 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from envs.base import LEGACY_CFG_DEFAULTS, settings_differ
+
 logger = logging.getLogger(__name__)
 
 FORMAT = "elast-envs-dataset"
@@ -416,10 +418,14 @@ def _prepare_dir(out: Path, plan: dict[str, Any],
                 (out / n).unlink()
         elif (out / META).exists():
             old = _read_meta(out, ("shards",))
-            diff = [k for k in _IDENTITY if old.get(k) != plan.get(k)]
-            if diff:
-                shown = ", ".join(f"{k}: {old.get(k)!r} there, {plan.get(k)!r} asked" for k in diff
-                                  if k != "env_cfg") or "env_cfg differs"
+            diff = [k for k in _IDENTITY if k != "env_cfg" and old.get(k) != plan.get(k)]
+            cfg_diff = settings_differ(old.get("env_cfg") or {}, plan.get("env_cfg") or {})
+            if diff or cfg_diff:
+                was, now = old.get("env_cfg") or {}, plan.get("env_cfg") or {}
+                shown = ", ".join(
+                    [f"{k}: {old.get(k)!r} there, {plan.get(k)!r} asked" for k in diff]
+                    + [f"env_cfg.{k}: {was.get(k, LEGACY_CFG_DEFAULTS.get(k))!r} there, "
+                       f"{now.get(k)!r} asked" for k in cfg_diff])
                 raise DatasetError(
                     f"{out} already holds a different dataset ({shown}). Pass overwrite=True "
                     f"(--overwrite) to replace it, or choose another directory.")

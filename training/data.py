@@ -27,6 +27,10 @@ class TrainingData:
     context_images: np.ndarray | None = None
     env_id: str = ""
     fingerprint: dict | None = None
+    env_cfg: dict | None = None
+    """The environment settings the data was collected with (the dataset's ``env_cfg``);
+    written into the bundle's fingerprint.json, kept out of ``fingerprint`` so that runs
+    stamped before it resume."""
 
     @property
     def n_episodes(self) -> int:
@@ -127,8 +131,8 @@ def as_training_data(ds) -> TrainingData:
     cimg = getattr(ds, "context_images", None)
     meta = dict(getattr(ds, "meta", {}) or {})
     fp = {k: meta[k] for k in ("env_id", "seed", "episodes", "n_episodes", "horizon",
-                               "shards", "format_version", "env_cfg") if k in meta}
+                               "shards", "format_version") if k in meta}
     return TrainingData(obs, actions, None if ci is None else np.asarray(ci),
                         None if cimg is None else np.asarray(cimg),
                         env_id=str(getattr(ds, "env_id", meta.get("env_id", ""))),
-                        fingerprint=fp)
+                        fingerprint=fp, env_cfg=meta.get("env_cfg"))

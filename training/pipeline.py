@@ -60,6 +60,16 @@ def _images(norm, imgs: np.ndarray) -> torch.Tensor:
     return norm(_u8(imgs))
 
 
+def bundle_fingerprint(data: TrainingData) -> dict:
+    """What a bundle's fingerprint.json records of its dataset: its identity and the
+    environment settings it was collected with (``env_cfg``; elast_cli refuses to plan
+    with a model of other settings)."""
+    fp = dict(data.fingerprint or {})
+    if data.env_cfg is not None:
+        fp["env_cfg"] = data.env_cfg
+    return fp
+
+
 def normalise_stamp(stamp: dict) -> dict:
     """A stored ``.work/train_cfg.json`` stamp in the current form: its config through
     ``TrainCfg.from_dict``, so a field added since it was written reads as its default."""
@@ -278,7 +288,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     model.calibration = calib
     times["total"] = time.perf_counter() - t_start + earlier[0]
     write_bundle(out, m, cfg, calib, env_id=data.env_id, action_low=action_low,
-                 action_high=action_high, fingerprint=data.fingerprint,
+                 action_high=action_high, fingerprint=bundle_fingerprint(data),
                  stage_seconds=times, final_metrics=finals,
                  same_representation_as=None if reused is None else reused["lineage"])
     for f in work.glob("*.csv"):
@@ -313,10 +323,11 @@ def _reusable(src: Path, cfg: TrainCfg, data: TrainingData, work: Path) -> dict:
     _same_representation(src, representation, cfg)
     fp_path = src / "fingerprint.json"
     fp = read_json_object(fp_path, "model bundle") if fp_path.exists() else {}
-    ours = dict(data.fingerprint or {})
-    if "env_cfg" not in (fp or {}):  # bundles from before fingerprints held the env's config
-        ours.pop("env_cfg", None)
-    if (fp or None) != (ours or None) or conf["env_id"] != data.env_id:
+    theirs = dict(fp or {})
+    their_env = theirs.pop("env_cfg", None)  # absent in bundles from before it was recorded
+    if ((theirs or None) != (data.fingerprint or None) or conf["env_id"] != data.env_id
+            or (their_env is not None and data.env_cfg is not None
+                and their_env != data.env_cfg)):
         raise BundleError(f"--reuse-representation {src}: it was trained on another dataset "
                           f"({conf['env_id']}); pass a bundle of this dataset")
     if sha256_file(src / "weights.pt") != conf["weights_sha256"]:

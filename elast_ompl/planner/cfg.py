@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 from dataclasses import dataclass
 
 from elast_ompl.protocols import R_DISCARD_SCALE, R_NEIGH_SCALE
@@ -187,12 +188,17 @@ class ElastCfg:
                             f"{self.proposal_uniform_fraction!r}")
         if not 0.0 <= self.step_cost < math.inf:
             problems.append(f"step_cost must be non-negative and finite, got {self.step_cost!r}")
+        durations_ok = True
         for name in ("min_duration", "max_duration"):
             v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 1:
+            try:
+                ok = not isinstance(v, bool) and operator.index(v) >= 1
+            except TypeError:
+                ok = False
+            if not ok:
+                durations_ok = False
                 problems.append(f"{name} must be a positive integer (model steps), got {v!r}")
-        if (isinstance(self.min_duration, int) and isinstance(self.max_duration, int)
-                and self.min_duration > self.max_duration):
+        if durations_ok and self.min_duration > self.max_duration:
             problems.append(f"min_duration ({self.min_duration}) must not exceed max_duration "
                             f"({self.max_duration})")
         if self.index_dims not in range(7):

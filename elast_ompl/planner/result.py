@@ -33,7 +33,9 @@ class PlanResult:
             proposal pi(a | z_i, z_j) and were never propagated: replaying them need not land
             on latents[i+1] (``replay_error`` says by how much). Stock planners' paths are
             all PROPAGATED.
-        cost: path cost, the sum of latent Euclidean edge lengths.
+        cost: path cost: the sum of the latent Euclidean lengths of its steps, plus
+            ``step_cost * d_avg`` per step when the config sets a step cost (stock
+            planners' paths are costed the same way).
         goal_distance: latent distance from the last path state to z_goal (0 when exact).
         n_nodes: tree size (for stock planners: OMPL's PlannerData vertex count).
         n_iter_done: candidate expansions made (stock planners: propagator calls).

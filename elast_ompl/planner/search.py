@@ -264,7 +264,8 @@ class ElastSearch:
         for s in range(dmax):
             chain[s + 1] = chain[s]
             live = np.flatnonzero(ok & (dur > s))
-            if live.size == 0:
+            if live.size == 0:  # every longer hold failed: the finished ones stay put
+                chain[s + 2:] = chain[s + 1]
                 break
             exp = ck.propagate(chain[s].take(live, 0), actions.take(live, 0))
             good = exp.valid
@@ -277,7 +278,7 @@ class ElastSearch:
             length[live] += np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
             chain[s + 1, live] = exp.z_next
         self._chain, self._dur, self._chain_len = chain, dur, length
-        return chain[dmax], ok
+        return chain[dur, np.arange(b)], ok
 
     def discard_close(self, z_new: np.ndarray, ok: np.ndarray
                       ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -529,7 +530,8 @@ class ElastSearch:
     def optimal(self) -> bool:
         """The best path already costs the straight-line lower bound: nothing to improve."""
         _, c = self.best_goal()
-        return c <= self.lower_bound * (1 + 1e-9) + self.eps
+        # with a step cost every path pays at least one step (the goal edge)
+        return c <= (self.lower_bound + self.step_pen) * (1 + 1e-9) + self.eps
 
     def result(self) -> PlanResult:
         tree = self.tree

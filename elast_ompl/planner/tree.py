@@ -1,8 +1,9 @@
 """The search tree: node data in growing numpy arrays, child lists in Python lists.
 
 Node ``i`` has a latent ``states[i]``, a ``parent[i]`` (-1 for the root), the ``action[i]``
-that leads from its parent to it, the ``kind[i]`` of that edge, its length and the
-cost-to-come (sum of latent Euclidean edge lengths from the root), and the ``duration[i]``
+that leads from its parent to it, the ``kind[i]`` of that edge, its cost (``edge_length``:
+the latent length of its steps, plus the step cost per step when ``ElastCfg.step_cost`` is
+set) and the cost-to-come (the sum of those from the root), and the ``duration[i]``
 of that edge in model steps: a held expansion (``ElastCfg.max_duration`` > 1) is one edge of
 several steps, whose intermediate latents are kept in ``via[i]``. Children are kept in
 Python lists (``children``), so re-parenting is O(degree) and a cost change reaches every

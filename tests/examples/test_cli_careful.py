@@ -52,7 +52,9 @@ REFUSALS = [
     (["evaluate", "BlockS", "--planner", "cem", "--control-duration", "3"], 2,
      "the cem baseline grows no tree"),
     (["evaluate", "BlockS", "--planner", "gcbc", "--executor", "plan"], 2,
-     "executes its own actions"),
+     "executes and replans on its own schedule"),
+    (["evaluate", "BlockS", "--planner", "cem", "--n-replan", "10"], 2,
+     "the cem baseline grows no tree"),
     (["benchmark", "BlockS", "--executor", "plan", "--out", "b"], 2,
      "--executor belongs to MPC episodes"),
 ]

@@ -95,3 +95,36 @@ def test_env_defaults_carry_their_durations():
     assert (cfg.min_duration, cfg.max_duration, cfg.step_cost) == (1, 1, 0.0)
     assert cfg.mean_duration == 1.0
     assert ElastCfg(min_duration=2, max_duration=5).mean_duration == 3.5
+
+
+def test_every_held_node_is_where_its_hold_leads():
+    """Re-propagating each propagated node's parent through its held action for its
+    duration lands on the node (near the support's rim, where long holds are rejected and
+    short ones finish in the same batch)."""
+    m = FakeLatentModel()
+    zs, zg = m.embed(np.array([[0.8, 0.8], [-0.6, -0.6]]))
+    s = ElastSearch(m, zs, zg, held(n_iter=2000, lo=1, hi=8))
+    s.run()
+    t = s.tree
+    assert sum(s.n_rejected.values()) > 0  # some holds were rejected on the way
+    prop = [i for i in range(1, t.n) if t.kind[i] == EdgeKind.PROPAGATED]
+    assert len(prop) > 50 and (t.duration[prop] > 1).any() and (t.duration[prop] == 1).any()
+    for i in prop:
+        z = t.states[t.parent[i]][None]
+        for _ in range(int(t.duration[i])):
+            z = m.predict(z, t.action[i][None]).mean(0)
+        np.testing.assert_allclose(z[0], t.states[i], atol=1e-5)
+
+
+def test_a_short_hold_keeps_its_state_when_every_longer_one_fails():
+    """Durations (1, 3): the 3-step hold is rejected at its first step, so no row propagates
+    after step 1; the 1-step hold's state is still its own first step."""
+    m = FakeLatentModel()
+    root = m.embed(np.array([[0.85, 0.85]]))[0]
+    s = ElastSearch(m, root, m.embed(np.array([[-0.6, -0.6]]))[0], held(lo=1, hi=3))
+    parents = np.zeros(2, np.int64)
+    actions = np.array([[-0.5, 0.0], [1.0, 1.0]], np.float32)  # the second leaves the support
+    z_new, ok = s.expand_held(parents, actions, np.array([1, 3]))
+    assert ok.tolist() == [True, False]
+    want = m.predict(root[None], actions[:1]).mean(0)[0]
+    np.testing.assert_allclose(z_new[0], want, atol=1e-6)

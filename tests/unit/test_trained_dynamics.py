@@ -37,3 +37,17 @@ def test_other_env_settings_are_refused_and_the_same_pass(tmp_path, env):
     msg = str(e.value)
     assert "image_size=32" in msg and f"image_size={cfg['image_size']}" in msg
     assert "elast collect BlockS" in msg and "\n" not in msg
+
+
+def test_a_setting_the_record_predates_takes_its_legacy_value():
+    from envs.base import settings_differ
+    now = {"image_size": 64, "track_substeps": 40, "data_policy": {"p": 1}}
+    # recorded before track_substeps existed: it ran with 0 (Metaworld's own dynamics)
+    assert settings_differ({"image_size": 64}, now, ignore=("data_policy",)) == ["track_substeps"]
+    assert settings_differ({"image_size": 64}, {**now, "track_substeps": 0},
+                           ignore=("data_policy",)) == []
+    # a key without a legacy value, or one since removed, is not compared
+    assert settings_differ({"image_size": 64, "gone": 1}, {"image_size": 64, "new": 2}) == []
+    block = {"image_size": 64, "data_policy": {"p": 1}}
+    assert settings_differ({"data_policy": {"p": 2}}, block, ignore=("data_policy",)) == []
+    assert settings_differ({"data_policy": {"p": 2}}, block) == ["data_policy"]
