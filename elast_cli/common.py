@@ -164,10 +164,12 @@ def default_model_path(env_id: str) -> Path:
     return MODELS_DIR / short_name(env_id)
 
 
-def load_model(env_id: str, model: str | None, action_sampler: str | None = None):
+def load_model(env_id: str, model: str | None, action_sampler: str | None = None,
+               sampler_given: bool = True):
     """Load ``model`` (a bundle directory) or the shipped default for ``env_id``; with a
     learned ``action_sampler``, refuse a model without its action proposal now, before
-    any episode runs."""
+    any episode runs (``sampler_given``: it came from ``--action-sampler``, else from the
+    task's defaults)."""
     from training import BundleError, load_bundle
     path = Path(model) if model else default_model_path(env_id)
     if model is None and not (path / "config.json").exists():
@@ -185,7 +187,12 @@ def load_model(env_id: str, model: str | None, action_sampler: str | None = None
         try:
             proposal_of(loaded, action_sampler)
         except ValueError as e:
-            raise CommandError(f"--action-sampler {action_sampler}: {path}: {e}") from None
+            if sampler_given:
+                raise CommandError(f"--action-sampler {action_sampler}: {path}: {e}") from None
+            raise CommandError(
+                f"{short_name(env_id)} plans with the {action_sampler} action sampler by "
+                f"default (docs/PLANNER.md): {path}: {e}; or pass --action-sampler "
+                "uniform") from None
     return loaded
 
 

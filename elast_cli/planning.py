@@ -83,6 +83,21 @@ def planner_overrides(args) -> dict:
     return out
 
 
+def tree_sampler(args, env_id: str) -> str | None:
+    """The action sampler the tree planners of a command will use (``--action-sampler``,
+    else the task's default), so that a model without the proposal it needs is refused
+    before any work; None for a baseline (it draws no expansion actions)."""
+    given = getattr(args, "action_sampler", None)
+    if given is not None:
+        return given
+    planners = [getattr(args, "planner", None)] + str(getattr(args, "planners", "") or "").split(",")
+    names = [_planner(p) for p in planners if p and p.strip()]
+    if names and all(p in BASELINES for p in names):
+        return None
+    from elast_ompl.planner.cfg import env_defaults
+    return env_defaults(short_name(env_id)).action_sampler
+
+
 def control_duration(text: str) -> tuple[int, int]:
     """'N' or 'MIN-MAX' model steps an expansion holds its action."""
     parts = str(text).split("-")
@@ -266,7 +281,8 @@ def cmd_plan(args) -> None:
     out = check_out_dir(args.out, "--out")
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
+    model = load_model(env_id, args.model, tree_sampler(args, env_id),
+                       sampler_given=getattr(args, "action_sampler", None) is not None)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
@@ -489,7 +505,8 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
     args.difficulty = check_difficulty(env_id, args.difficulty)
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
+    model = load_model(env_id, args.model, tree_sampler(args, env_id),
+                       sampler_given=getattr(args, "action_sampler", None) is not None)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     log_ = None
@@ -526,7 +543,8 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
     under their seeds): [(task, EpisodeResult)], for pictures of stored results."""
     import envs
     env_id = resolve_env(args.env)
-    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
+    model = load_model(env_id, args.model, tree_sampler(args, env_id),
+                       sampler_given=getattr(args, "action_sampler", None) is not None)
     planner = _planner(args.planner)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
@@ -591,7 +609,8 @@ def cmd_benchmark(args) -> None:
                          "planners (elast, rrt, est, kpiece) through ompl.tools.Benchmark; "
                          "the baselines are not OMPL planners: compare them with elast "
                          "evaluate or elast report")
-    model = load_model(env_id, args.model, getattr(args, "action_sampler", None))
+    model = load_model(env_id, args.model, tree_sampler(args, env_id),
+                       sampler_given=getattr(args, "action_sampler", None) is not None)
     env = envs.make(env_id)
     try:
         check_trained_dynamics(args.model or default_model_path(env_id), env, env_id)

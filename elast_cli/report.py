@@ -85,12 +85,16 @@ SHORTFALLS: dict[str, str] = {
                  "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
                  "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
                  "\"The arm tasks\"). Seeds 1 and 2 are not trained yet.",
-    "Button, Drawer, Cable": "seed-0 models are trained but do not plan yet: 0, 0 and 1 of 20 "
-                             "validation cases, every plan approximate. Where the Metaworld "
-                             "hand starts, one step moves the latent a third of d_avg, so "
-                             "the tree cannot leave the start; a bigger heads' budget does not "
-                             "help Cable (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
-                             "Their test cells are run once their models plan.",
+    "Button": "its seed-0 model (tracking hand) solves 3 of 20 validation cases with held "
+              "expansions and the plan executor, 1 of 20 with the paper's settings; its test "
+              "cells are not run. Its latent ranks states poorly (Spearman 0.39 against the "
+              "state distance, one-step error 0.55 d_avg) even with the hand tracking its "
+              "target; a longer encoder is the next measurement (docs/MODELS.md, \"Button "
+              "and Drawer\").",
+    "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
+             "approximate; ten times the heads' budget and a CPC horizon of 3 do not help "
+             "(docs/MODELS.md, \"The Metaworld and cable tasks\"). Its test cells are run "
+             "once a model plans.",
 }
 #: grid variants that plan with the bundle's learned action proposal
 SAMPLER_VARIANTS = {"learned_actions": "learned"}
@@ -100,8 +104,9 @@ SWEEP_TASK = "BlockS-hard"
 ELAST_SWEEP = (1000, 2500, 5000)
 CEM_SWEEP = ((3, 25, 100), (5, 50, 300), (10, 50, 3000))
 SEEDS = (0, 1, 2)
-#: OMPL's stock planners get ELAST's budget: n_iter propagations a query (the env's Table 3
-#: n_iter), no wall-clock cap (a cap binds on a loaded machine and makes a cell depend on
+#: OMPL's stock planners get ELAST's budget in model steps: n_iter propagations a query (the
+#: env's Table 3 n_iter) times the mean control duration (``problem.stock_budget``), no
+#: wall-clock cap (a cap binds on a loaded machine and makes a cell depend on
 #: the load: BlockAsym RRT seed 0 was 29 % under a 1 s cap against 97 and 100 % on the
 #: other seeds). Chunks stored under a time limit are stale (``GridStore.load``).
 STOCK = ("rrt", "est", "kpiece")

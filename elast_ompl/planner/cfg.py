@@ -221,7 +221,8 @@ class ElastCfg:
         durations, plus overrides."""
         d = env_defaults(env)
         return cls(**{"n_iter": d.n_iter, "min_duration": d.duration[0],
-                      "max_duration": d.duration[1], "step_cost": d.step_cost, **overrides})
+                      "max_duration": d.duration[1], "step_cost": d.step_cost,
+                      "action_sampler": d.action_sampler, **overrides})
 
 
 @dataclass(frozen=True)
@@ -238,6 +239,8 @@ class EnvDefaults:
             (``ElastCfg.min_duration``, ``max_duration``; ours, the paper's is (1, 1)).
         step_cost: ``ElastCfg.step_cost`` (ours; the paper's is 0).
         executor: ``MPCCfg.executor``, "policy" (the paper's) or "plan" (ours).
+        action_sampler: ``ElastCfg.action_sampler`` ("uniform", the paper's, or a learned
+            proposal: the task's model must then carry one).
     """
 
     n_iter: int
@@ -247,6 +250,7 @@ class EnvDefaults:
     duration: tuple[int, int] = (1, 1)
     step_cost: float = 0.0
     executor: str = "policy"
+    action_sampler: str = "uniform"
 
 
 # Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of
@@ -272,7 +276,13 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75, feedback=True),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
     "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),
-    "Drawer": EnvDefaults(n_iter=10000, n_replan=50, n_max=75),
+    # Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the goal-conditioned action
+    # proposal, the plan's own actions executed and a replan every 25 steps (appendix: 50):
+    # 14 of 20 validation cases (case seeds 1000-1019) against 0 of 20 with the paper's
+    # settings (docs/PLANNER.md, "Held expansions, step cost, and executing the plan's
+    # actions")
+    "Drawer": EnvDefaults(n_iter=10000, n_replan=25, n_max=75, duration=(3, 3), step_cost=1.0,
+                          executor="plan", action_sampler="learned_goal"),
     "Hammer": EnvDefaults(n_iter=500, n_replan=3, n_max=75),
     "Cable": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
     "CableParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),

@@ -145,3 +145,17 @@ def test_learned_actions_without_a_proposal_are_refused_before_work(tmp_path, ca
     assert "elast train-proposal" in err and not out.exists()
 
 
+
+
+def test_a_task_whose_default_needs_a_proposal_refuses_a_model_without_one(tmp_path, capsys):
+    """Drawer's default planner settings draw expansions from the learned goal proposal: a
+    bundle without one is refused before any episode, saying how to go on."""
+    import shutil
+    bundle = tmp_path / "Drawer"
+    shutil.copytree(ROOT / "models" / "Drawer", bundle,
+                    ignore=shutil.ignore_patterns("proposal", "baselines"))
+    out = tmp_path / "eval.json"
+    rc = main(["evaluate", "Drawer", "--model", str(bundle), "--cases", "1", "--json", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "by default" in err and "--action-sampler uniform" in err, err
+    assert "elast train-proposal" in err and not out.exists() and "\n" not in err
