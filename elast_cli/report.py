@@ -91,6 +91,12 @@ SHORTFALLS: dict[str, str] = {
               "state distance, one-step error 0.55 d_avg) even with the hand tracking its "
               "target; a longer encoder is the next measurement (docs/MODELS.md, \"Button "
               "and Drawer\").",
+    "Drawer": "46 % on its test cases (seed 0) with held expansions, a step cost, the goal "
+              "proposal and the plan executor (its defaults, set on validation cases: 14 of "
+              "20, against 0 of 20 with the paper's settings); failed episodes end a median "
+              "11 cm (hand and handle) from the goal state at Table 6's step limit. Its latent "
+              "ranks states poorly (Spearman 0.18 against the state distance, one-step error "
+              "0.45 d_avg), as Button's does (docs/MODELS.md, \"Button and Drawer\").",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
              "approximate; ten times the heads' budget and a CPC horizon of 3 do not help "
              "(docs/MODELS.md, \"The Metaworld and cable tasks\"). Its test cells are run "
