@@ -263,6 +263,8 @@ class GridStore:
         if d.get("planner_cfg") is not None and _recorded(d["planner_cfg"]) != _recorded(
                 expected_planner_cfg(chunk.cell)):
             return None  # the planner's defaults changed since: stale
+        if d.get("n_replan") is not None and d["n_replan"] != _default_n_replan(chunk.cell):
+            return None  # the task's replan interval changed since: stale
         return d
 
     def save(self, chunk: Chunk, result: dict) -> None:
@@ -304,6 +306,12 @@ def _recorded(planner_cfg: dict) -> dict:
             for k, v in added.items():
                 out.setdefault(k, v)
     return out
+
+
+def _default_n_replan(cell: Cell) -> int:
+    """The MPC replan interval a chunk of ``cell`` records (its task's default)."""
+    from elast_ompl.planner.cfg import env_defaults
+    return env_defaults(cell.env).n_replan
 
 
 def expected_planner_cfg(cell: Cell) -> dict:

@@ -94,6 +94,16 @@ def test_store_results_md_and_staleness(tmp_path, monkeypatch):
     assert "75" not in md.split("## Steps")[0]
 
 
+def test_a_chunk_of_another_replan_interval_is_stale(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    store = GridStore(tmp_path / "grid")
+    ch = chunks_of(Cell("BlockS-hard", "elast", "", 0), 2, 2)[0]
+    store.save(ch, _fake_result(2, 0, [True, True]) | {"n_replan": 50})  # BlockS's default
+    assert store.load(ch) is not None
+    store.save(ch, _fake_result(2, 0, [True, True]) | {"n_replan": 25})
+    assert store.load(ch) is None
+
+
 def test_report_dry_run_lists_the_work(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
     from elast_cli.main import main
