@@ -90,7 +90,8 @@ def tree_sampler(args, env_id: str) -> str | None:
     given = getattr(args, "action_sampler", None)
     if given is not None:
         return given
-    planners = [getattr(args, "planner", None)] + str(getattr(args, "planners", "") or "").split(",")
+    planners = [getattr(args, "planner", None),
+                *str(getattr(args, "planners", "") or "").split(",")]
     names = [_planner(p) for p in planners if p and p.strip()]
     if names and all(p in BASELINES for p in names):
         return None
@@ -594,7 +595,8 @@ def cmd_benchmark(args) -> None:
     from elast_cli.ompl_bench import run_benchmark
     for flag in ("feedback", "shortcut", "executor", "n_replan"):
         if getattr(args, flag, None) is not None:
-            raise UsageError(f"--{flag.replace('_', '-')} belongs to MPC episodes (elast plan, elast "
+            raise UsageError(f"--{flag.replace('_', '-')} belongs to MPC episodes (elast plan, "
+                             "elast "
                              "evaluate); a benchmark plans single queries, with nothing "
                              "executed")
     env_id = resolve_env(args.env)

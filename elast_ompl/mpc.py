@@ -73,7 +73,8 @@ class MPCCfg:
             a policy edge that clips a wall corner). Too small: replans on every slow
             step; too large: steps are wasted pushing into an obstacle until n_replan.
         waypoint_tol: latent distance at which the last waypoint counts as reached (None:
-            the planner's r_discard, ``planner.r_discard_scale`` d_avg). Too large: replans before the plan's end is reached.
+            the planner's r_discard, ``planner.r_discard_scale`` d_avg). Too large: replans
+            before the plan's end is reached.
         seed: passed to ``env.reset``; each replan uses ``planner.seed + replan index``.
         keep_observations: store every observation in the result (for a GIF).
         feedback: execution feedback (``elast_ompl.feedback``): a step that fell far short

@@ -118,8 +118,9 @@ class MetaworldCfg:
     """Multisampling of the offscreen buffer: 0 is about 1.5x faster to render but aliased,
     and the hand's 1 cm (about 1 px) steps then show only when they cross pixel edges."""
     track_substeps: int | None = None
-    """None takes the task's ``default_track_substeps``. MuJoCo substeps after every Metaworld step, the hand's target held, so that the hand
-    gets where the action sent it before the next image. Metaworld's mocap-driven hand
+    """None takes the task's ``default_track_substeps``. MuJoCo substeps after every
+    Metaworld step, the hand's target held, so that the hand gets where the action sent it
+    before the next image. Metaworld's mocap-driven hand
     lags its target (by 3.4 cm at full speed, a time constant of about four steps), so one
     image does not show the state: under random actions a step's hand motion correlates
     0.14-0.32 with its own action, and neither a one-step policy nor one-step dynamics can
