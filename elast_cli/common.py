@@ -196,13 +196,13 @@ def load_model(env_id: str, model: str | None, action_sampler: str | None = None
     return loaded
 
 
-def check_trained_dynamics(model_path: str | Path, env, env_id: str) -> None:
-    """Refuse a model whose training data came from other settings of ``env`` (its
-    fingerprint's ``env_cfg``, read with ``envs.base.settings_differ``; the data policy
-    aside): a Metaworld model trained with the lagging hand (``track_substeps`` 0) plans
-    nothing useful for the tracking hand. Bundles from before fingerprints held the config
-    pass."""
-    path = Path(model_path)
+def check_trained_dynamics(model: str | Path | None, env, env_id: str) -> None:
+    """Refuse a model (a bundle directory; None: the shipped one) whose training data came
+    from other settings of ``env`` (its fingerprint's ``env_cfg``, read with
+    ``envs.base.settings_differ``; the data policy aside): a Metaworld model trained with
+    the lagging hand (``track_substeps`` 0) plans nothing useful for the tracking hand.
+    Bundles from before fingerprints held the config pass."""
+    path = Path(model) if model else default_model_path(env_id)
     try:
         trained = json.loads((path / "fingerprint.json").read_text()).get("env_cfg")
     except (OSError, ValueError, AttributeError):

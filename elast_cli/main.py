@@ -20,7 +20,6 @@ from elast_cli.common import (
     check_out_file,
     check_trained_dynamics,
     count,
-    default_model_path,
     load_model,
     non_negative,
     resolve_env,
@@ -155,7 +154,7 @@ def cmd_diagnose(args) -> None:
     model = load_model(env_id, args.model)
     env = envs.make(env_id)
     try:
-        check_trained_dynamics(args.model or default_model_path(env_id), env, env_id)
+        check_trained_dynamics(args.model, env, env_id)
         with tempfile.TemporaryDirectory() as tmp:
             envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
                          progress=not args.quiet)

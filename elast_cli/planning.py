@@ -99,6 +99,13 @@ def tree_sampler(args, env_id: str) -> str | None:
     return env_defaults(short_name(env_id)).action_sampler
 
 
+def _load_model(args, env_id: str):
+    """``load_model`` for a planning command: its ``--model`` (or the shipped bundle), with
+    the action proposal its tree planners will need checked now."""
+    return load_model(env_id, args.model, tree_sampler(args, env_id),
+                      sampler_given=getattr(args, "action_sampler", None) is not None)
+
+
 def control_duration(text: str) -> tuple[int, int]:
     """'N' or 'MIN-MAX' model steps an expansion holds its action."""
     parts = str(text).split("-")
@@ -194,16 +201,6 @@ class CaseResult:
     n_blocked: int = 0  # steps execution feedback recorded as blocked
 
 
-def _check_dynamics(model: str | None, env, env_id: str) -> None:
-    """``check_trained_dynamics`` for ``--model`` (None: the shipped bundle); closes the env
-    when it refuses."""
-    try:
-        check_trained_dynamics(model or default_model_path(env_id), env, env_id)
-    except CommandError:
-        env.close()
-        raise
-
-
 def mpc_cfg(env_id: str, n_iter: int | None, time_limit: float | None, seed: int,
             keep_observations: bool = False, feedback: str | None = None,
             shortcut: int | None = None, **planner_overrides):
@@ -233,7 +230,8 @@ def recorded_cfg(controller, mpc) -> dict:
     """The ``planner_cfg`` a chunk records: a model-based planner's own config (the
     baseline ``controller``'s, else ELAST's / the stock planners' ``mpc.planner``) plus the
     MPC loop's execution feedback (``mpc_feedback``: the FeedbackCfg fields, or None when
-    off); {} for a goal-conditioned policy (no config of its own, no model to correct)."""
+    off) and, for the tree planners, the MPC loop's executor (``mpc_executor``); {} for a
+    goal-conditioned policy (no config of its own, no model to correct)."""
     if controller is not None and not hasattr(controller, "cfg"):
         return {}
     own = dataclasses.asdict(controller.cfg if controller is not None else mpc.planner)
@@ -282,18 +280,17 @@ def cmd_plan(args) -> None:
     out = check_out_dir(args.out, "--out")
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model, tree_sampler(args, env_id),
-                       sampler_given=getattr(args, "action_sampler", None) is not None)
+    model = _load_model(args, env_id)
     cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
                   feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
-    env = envs.make(env_id)
-    _check_dynamics(args.model, env, env_id)
-    out.mkdir(parents=True, exist_ok=True)
-    single_thread()
     case_seed = args.seed if args.case is None else args.seed * 100_000 + args.case
+    env = envs.make(env_id)
     try:
+        check_trained_dynamics(args.model, env, env_id)
+        out.mkdir(parents=True, exist_ok=True)
+        single_thread()
         task, ep, dist = run_case(env, model, planner, cfg, case_seed, args.difficulty,
                                   controller)
     finally:
@@ -398,7 +395,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
              n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
              controller=None, first_case: int = 0, feedback: str | None = None,
              shortcut: int | None = None, case_log: CaseLog | None = None,
-             model_path: str | None = None, **planner_overrides) -> dict:
+             model_path: str | Path | None = None, **planner_overrides) -> dict:
     """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
     i from ``first_case``); a baseline runs through its ``controller`` (make_controller).
 
@@ -412,7 +409,7 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
                   **planner_overrides)
     env = envs.make(env_id)
     try:
-        if model_path is not None:  # before the case log is touched
+        if model_path is not None:  # the bundle ``model`` came from; before the case log
             check_trained_dynamics(model_path, env, env_id)
         done = case_log.load() if case_log is not None else {}
         if case_log is not None:
@@ -506,8 +503,7 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
     args.difficulty = check_difficulty(env_id, args.difficulty)
     planner = _planner(args.planner)
     _check_ablation(planner, args)
-    model = load_model(env_id, args.model, tree_sampler(args, env_id),
-                       sampler_given=getattr(args, "action_sampler", None) is not None)
+    model = _load_model(args, env_id)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
     log_ = None
@@ -532,7 +528,7 @@ def evaluate_from_args(args, keep_cases: bool = False) -> dict:
                    progress=not args.quiet, controller=controller,
                    first_case=args.first_case, feedback=args.feedback,
                    shortcut=getattr(args, "shortcut", None), case_log=log_,
-                   model_path=args.model or str(default_model_path(env_id)),
+                   model_path=args.model or default_model_path(env_id),
                    **planner_overrides(args))
     res["ablation"] = args.ablation
     res["model"] = args.model or "shipped"
@@ -544,8 +540,7 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
     under their seeds): [(task, EpisodeResult)], for pictures of stored results."""
     import envs
     env_id = resolve_env(args.env)
-    model = load_model(env_id, args.model, tree_sampler(args, env_id),
-                       sampler_given=getattr(args, "action_sampler", None) is not None)
+    model = _load_model(args, env_id)
     planner = _planner(args.planner)
     controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
                   if planner in BASELINES else None)
@@ -596,9 +591,8 @@ def cmd_benchmark(args) -> None:
     for flag in ("feedback", "shortcut", "executor", "n_replan"):
         if getattr(args, flag, None) is not None:
             raise UsageError(f"--{flag.replace('_', '-')} belongs to MPC episodes (elast plan, "
-                             "elast "
-                             "evaluate); a benchmark plans single queries, with nothing "
-                             "executed")
+                             "elast evaluate); a benchmark plans single queries, with "
+                             "nothing executed")
     env_id = resolve_env(args.env)
     args.difficulty = check_difficulty(env_id, args.difficulty)
     check_out_dir(args.out, "--out")
@@ -611,11 +605,10 @@ def cmd_benchmark(args) -> None:
                          "planners (elast, rrt, est, kpiece) through ompl.tools.Benchmark; "
                          "the baselines are not OMPL planners: compare them with elast "
                          "evaluate or elast report")
-    model = load_model(env_id, args.model, tree_sampler(args, env_id),
-                       sampler_given=getattr(args, "action_sampler", None) is not None)
+    model = _load_model(args, env_id)
     env = envs.make(env_id)
     try:
-        check_trained_dynamics(args.model or default_model_path(env_id), env, env_id)
+        check_trained_dynamics(args.model, env, env_id)
         u = env.unwrapped
         task = u.sample_task(np.random.default_rng(args.seed), args.difficulty)
         start_image = u.render_state(task.start, task.context)

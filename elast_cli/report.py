@@ -93,9 +93,8 @@ SHORTFALLS: dict[str, str] = {
               "and Drawer\").",
     "Drawer": "45 +- 4 % over three seeds with held expansions, a step cost, the goal "
               "proposal and the plan executor (its defaults, set on validation cases: 14 of "
-              "20, against 0 of 20 with the paper's settings); seed 0's failed episodes end "
-              "a median "
-              "11 cm (hand and handle) from the goal state at Table 6's step limit. Its latent "
+              "20, against 0 of 20 with the paper's settings); its failures run out of Table "
+              "6's steps short of the closed drawer (the episodes figure shows one). Its latent "
               "ranks states poorly (Spearman 0.18 against the state distance, one-step error "
               "0.45 d_avg), as Button's does (docs/MODELS.md, \"Button and Drawer\").",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "

@@ -88,9 +88,9 @@ class MPCCfg:
             (every ``n_replan`` steps, or when the plan's actions run out): a propagated
             edge's sampled action, a rewired edge's policy proposal; what an
             ``oc.PathControl`` means. Where the policy cannot tell actions apart from
-            observed steps (Button: its MSE is what an unpredictable action costs) the
-            plan's actions still do what the model predicted (docs/PLANNER.md, "Executing
-            the plan's actions").
+            observed steps the plan's actions still do what the model predicted
+            (docs/PLANNER.md, "Held expansions, step cost, and executing the plan's
+            actions").
     """
 
     n_replan: int = 25
@@ -119,8 +119,9 @@ class MPCCfg:
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> MPCCfg:
-        """Defaults for a short environment name: the appendix's n_iter, n_replan, n_max,
-        the control durations, and execution feedback where ``env_defaults`` turns it on."""
+        """Defaults for a short environment name (``PLANNER_DEFAULTS``): the appendix's
+        n_iter, n_replan, n_max, the planner settings of ``ElastCfg.for_env``, the executor,
+        and execution feedback where ``env_defaults`` turns it on."""
         d = env_defaults(env)
         planner = overrides.pop("planner", ElastCfg.for_env(env))
         overrides.setdefault("feedback", FeedbackCfg() if d.feedback else None)

@@ -120,15 +120,13 @@ class MetaworldCfg:
     track_substeps: int | None = None
     """None takes the task's ``default_track_substeps``. MuJoCo substeps after every
     Metaworld step, the hand's target held, so that the hand gets where the action sent it
-    before the next image. Metaworld's mocap-driven hand
-    lags its target (by 3.4 cm at full speed, a time constant of about four steps), so one
-    image does not show the state: under random actions a step's hand motion correlates
-    0.14-0.32 with its own action, and neither a one-step policy nor one-step dynamics can
-    be learned from images. With 40 substeps it correlates 0.99-1.0 and the hand moves
-    0.88-0.96 of the commanded a cm (docs/ENVIRONMENTS.md, "The hand's lag"); they cost
-    about 2 ms a step against 16 ms for the render. 0: Metaworld's own dynamics (Hammer's
-    default: its scripted policy, tuned to the lagging hand, then fails to grasp from every
-    start within the step limit)."""
+    before the next image. Metaworld's mocap-driven hand lags its target (by 3.4 cm at full
+    speed), so one image does not show the state: under random actions a step's hand motion
+    correlates 0.14-0.32 with its own action, and neither a one-step policy nor one-step
+    dynamics can be learned from images. With 40 substeps it correlates 0.99-1.0 and the
+    hand moves 0.88-0.96 of the commanded a cm (docs/ENVIRONMENTS.md, "The hand's lag").
+    0: Metaworld's own dynamics (Hammer's default: its scripted policy, tuned to the lagging
+    hand, then fails to grasp from every start within the step limit)."""
     settle_steps: int = 15
     """Steps with the hand held still and the gripper open after Metaworld's reset, before an
     episode starts: Metaworld drops the hammer into the table top and it takes about 12
@@ -220,7 +218,6 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self.cfg = cfg = dataclasses.replace(cfg, track_substeps=self.default_track_substeps)
         if int(cfg.track_substeps) != cfg.track_substeps or cfg.track_substeps < 0:
             raise ValueError(f"track_substeps must be an integer >= 0, got {cfg.track_substeps!r}")
-        self.track_substeps = int(cfg.track_substeps)
         self.state_names: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper",
                                              *self.object_names)
         self._renderer = None
@@ -300,7 +297,7 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _sim_step(self, action: np.ndarray) -> None:
         obs, *_ = self._mw.step(np.clip(np.asarray(action, np.float32), -1.0, 1.0))
-        n = self.track_substeps
+        n = int(self.cfg.track_substeps)
         if n:  # the hand catches up with its target (the mocap and the grip held)
             self._mj.mj_step(self._mw.model, self._mw.data, n)
             # positions for the image and the state from the integrated qpos (mj_step leaves

@@ -6,7 +6,10 @@ docs/ENVIRONMENTS.md, "The hand's lag").
 
 Per setting: a fresh uniform random action every step from a validation case's start (reset
 every 30 steps), the correlation between each action coordinate and the hand's motion in that
-step, the least-squares gain (cm of motion per unit of action) and the mean hand speed.
+step, the least-squares gain (cm of motion per unit of action) and the mean hand speed. Then,
+with Metaworld's own dynamics, how far the mocap target runs ahead of the hand after eight
+full-speed steps along y, and how far the hand still moves in each of five steps after the
+action stops.
 """
 
 from __future__ import annotations
@@ -43,6 +46,27 @@ def measure(name: str, substeps: int, steps: int) -> tuple[np.ndarray, np.ndarra
         env.close()
 
 
+def coast(name: str) -> tuple[float, list[float]]:
+    """Metaworld's dynamics: (target-hand gap in cm after 8 full-speed steps, the hand's
+    motion in cm in each of the 5 still steps after them)."""
+    env = envs.make(name, track_substeps=0)
+    u = env.unwrapped
+    try:
+        env.reset(options={"task": u.sample_task(np.random.default_rng(1000), None)})
+        for _ in range(8):
+            env.step(np.array([0, 1, 0, 0], np.float32))
+        mw = u._mw
+        gap = 100 * float(np.linalg.norm(mw.data.mocap_pos[0] - mw.data.body("hand").xpos))
+        moves = []
+        for _ in range(5):
+            h0 = u.state()[:3].copy()
+            _, _, _, _, info = env.step(np.zeros(4, np.float32))
+            moves.append(100 * float(np.linalg.norm(info["state"][:3] - h0)))
+        return gap, moves
+    finally:
+        env.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="Button")
@@ -56,6 +80,10 @@ def main() -> None:
         corr, gain, speed = measure(args.env, n, args.steps)
         print(f"| {n} | {', '.join(f'{c:.2f}' for c in corr)} | "
               f"{', '.join(f'{g:.2f}' for g in gain)} | {speed:.2f} cm |")
+    gap, moves = coast(args.env)
+    print(f"\nMetaworld's dynamics: after 8 full-speed steps the target is {gap:.1f} cm ahead "
+          f"of the hand; with the action stopped the hand still moves "
+          f"{', '.join(f'{m:.2f}' for m in moves)} cm in the next five steps")
 
 
 if __name__ == "__main__":

@@ -115,8 +115,9 @@ class ElastCfg:
             every step, so the MPC loop executes it unchanged. Edges made by choose-parent,
             rewiring and the goal connection stay one policy step. Longer holds help where
             one step moves the latent far less than r_discard (docs/PLANNER.md, "Held
-            expansions"): otherwise every expansion lands within r_discard of its parent and
-            the tree cannot leave its start. Too long: the tree cannot turn in narrow
+            expansions, step cost, and executing the plan's actions"): otherwise every
+            expansion lands within r_discard of its parent and the tree cannot leave its
+            start. Too long: the tree cannot turn in narrow
             places and compounding model error grows with every step of a hold.
         step_cost: what each model step of an edge adds to its cost, in d_avg, on top of
             its latent length (0: the paper's cost, latent length alone). Where the
@@ -217,8 +218,9 @@ class ElastCfg:
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> ElastCfg:
-        """Table 3's n_iter for ``env`` (a short name such as "BlockS") and its control
-        durations, plus overrides."""
+        """The planner defaults of ``env`` (a short name such as "BlockS": Table 3's n_iter,
+        and its control durations, step cost and action sampler, ``PLANNER_DEFAULTS``), plus
+        overrides."""
         d = env_defaults(env)
         return cls(**{"n_iter": d.n_iter, "min_duration": d.duration[0],
                       "max_duration": d.duration[1], "step_cost": d.step_cost,

@@ -206,11 +206,12 @@ class ElastSearch:
         if kept.size == 0:
             return
         lengths = via = None
-        if self.held:
-            lengths = self._chain_len.take(kept)
+        if self.held:  # a hold's cost: its steps' latent lengths and their step cost
+            dur = self._dur.take(kept)
+            lengths = self._chain_len.take(kept) + self.step_pen * dur
             chain = self._chain
             via = [chain[1:d, c].copy() if d > 1 else None
-                   for c, d in zip(kept.tolist(), self._dur.take(kept).tolist())]
+                   for c, d in zip(kept.tolist(), dur.tolist())]
         self.insert(n0, z_new.take(kept, 0), parents.take(kept), actions.take(kept, 0), pairs,
                     lengths=lengths, via=via)
         self.index.add(self.tree.states, self.tree.n)
@@ -400,7 +401,8 @@ class ElastSearch:
                via: list[np.ndarray | None] | None = None) -> None:
         """Step 4 (and 5): insert the kept nodes in order, each with choose-parent and
         rewiring; then record which of them connect to z_goal. Held expansions pass their
-        latent lengths (the sum over their steps) and intermediate latents ``via``."""
+        costs (``lengths``: their steps' latent lengths plus the step cost) and intermediate
+        latents ``via``."""
         tree, ck, eps = self.tree, self.checker, self.eps
         pk, pj, pd = pairs
         if self.step_pen:  # a policy edge is one step
@@ -409,15 +411,13 @@ class ElastSearch:
         if n0 + k_n + 1 > tree.states.shape[0]:
             tree.reserve(n0 + k_n + 1)  # + 1: a scratch row for z_goal (see below)
         states = tree.states
-        if lengths is None:
+        if lengths is None:  # one step each
             diff = zk - states.take(exp_parent, 0)
             d_exp = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
+            if self.step_pen:
+                d_exp += self.step_pen
         else:
             d_exp = np.asarray(lengths, np.float64)
-        if self.step_pen:
-            steps = 1.0 if via is None else np.array([1.0 if v is None else len(v) + 1.0
-                                                       for v in via])
-            d_exp = d_exp + self.step_pen * steps
         diff = zk - self.z_goal
         d_goal = np.sqrt(c_einsum("ij,ij->i", diff, diff), dtype=np.float64)
         near_goal = (d_goal <= self.goal_radius).nonzero()[0]
