@@ -13,7 +13,7 @@ STAMP := $(VENV)/.installed
 NPROC ?= 2
 PYTEST = MUJOCO_GL=egl $(BIN)/python -m pytest -q -n $(NPROC) --dist loadfile
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py elast_gym_hook.pth
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	# torch first and pinned: the CPU build; a looser spec would pull a CUDA build

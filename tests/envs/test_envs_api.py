@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -160,23 +163,48 @@ def test_step_limits_agree_with_the_classes():
         assert klass.default_max_steps == envs.STEP_LIMITS[short], short
 
 
+def _fresh_interpreter(code: str, **env_extra) -> subprocess.CompletedProcess:
+    import os
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, **env_extra},
+                          cwd=os.path.dirname(__file__))
+
+
+_ALL_IDS = ("import envs\n"
+            "ids = [i for i in gym.registry if i.startswith('elast/')]\n"
+            "want = {**envs.ENV_IDS, **envs.ARM_IDS, **envs.METAWORLD_IDS, **envs.CABLE_IDS}\n"
+            "assert sorted(ids) == sorted(want.values()), ids\n"
+            "print('ok')\n")
+
+
 def test_gymnasium_makes_every_env_by_module_prefix_in_a_fresh_interpreter():
-    """gymnasium 1.x dropped plugin entry points (registration happens on import); its own
-    ``module:id`` form imports the registrations: no ``import envs`` needed first."""
-    import subprocess
-    import sys
+    """gymnasium's own ``module:id`` form imports the registrations: no ``import envs``
+    needed first, even with the install's registration hook turned off."""
     code = ("import gymnasium as gym\n"
             "import sys\n"
             "assert 'envs' not in sys.modules\n"
             "env = gym.make('envs:elast/BlockS-v0')\n"
             "obs, _ = env.reset(seed=0)\n"
             "assert obs.shape == (64, 64, 3)\n"
-            "env.close()\n"
-            "import envs\n"
-            "ids = [i for i in gym.registry if i.startswith('elast/')]\n"
-            "want = {**envs.ENV_IDS, **envs.ARM_IDS, **envs.METAWORLD_IDS, **envs.CABLE_IDS}\n"
-            "assert sorted(ids) == sorted(want.values()), ids\n"
-            "print('ok')\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
+            "env.close()\n" + _ALL_IDS)
+    out = _fresh_interpreter(code, ELAST_NO_GYM_HOOK="1")
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr
+
+
+def test_gymnasium_makes_elast_ids_after_install_without_importing_envs():
+    """The installed ``elast_gym_hook.pth`` registers the ids when gymnasium is imported
+    (gymnasium 1.x has no plugin entry points): plain ``gym.make("elast/...")`` works in a
+    fresh interpreter, and nothing of ours is imported before gymnasium is."""
+    code = ("import sys\n"
+            "assert 'envs' not in sys.modules and 'gymnasium' not in sys.modules\n"
+            "import gymnasium as gym\n"
+            "env = gym.make('elast/BlockS-v0')\n"
+            "obs, _ = env.reset(seed=0)\n"
+            "assert obs.shape == (64, 64, 3)\n"
+            "env.close()\n" + _ALL_IDS)
+    out = _fresh_interpreter(code)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), (
+        "is the package installed (make setup)? " + out.stderr)
+    off = _fresh_interpreter("import sys, gymnasium\nprint('envs' in sys.modules)\n",
+                             ELAST_NO_GYM_HOOK="1")
+    assert off.stdout.strip() == "False", off.stderr
