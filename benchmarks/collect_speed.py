@@ -64,7 +64,7 @@ def _bench(name: str, episodes: int | None, keep: Path | None) -> None:
 
     step_ms = _median_ms(step, 400 if block else 40)
     if block:
-        pos = u.block_position
+        pos = u.position
         raster_ms = _median_ms(lambda: u.render_state(pos), 2000)
         u.pybullet_image()  # first call adds visual shapes
         tiny_ms = _median_ms(u.pybullet_image, 100)

@@ -28,6 +28,7 @@ import envs  # noqa: E402
 from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan  # noqa: E402
 from elast_ompl.feedback import FeedbackCfg, FeedbackModel  # noqa: E402
 from training import load_bundle  # noqa: E402
+from training.paths import MODELS_DIR  # noqa: E402
 
 
 class _TwoCalls:
@@ -43,7 +44,7 @@ class _TwoCalls:
 
 
 def _query(name: str):
-    model = load_bundle(f"models/{name}")
+    model = load_bundle(MODELS_DIR / name)
     env = envs.make(name)
     try:
         task = env.unwrapped.sample_task(np.random.default_rng(0), None)

@@ -63,8 +63,9 @@ import elast_ompl  # noqa: E402
 import envs  # noqa: E402
 import training  # noqa: E402
 from elast_ompl import ElastCfg  # noqa: E402
+from training.paths import MODELS_DIR  # noqa: E402
 
-MODEL_DIR = "models/BlockS"
+MODEL_DIR = MODELS_DIR / "BlockS"
 STOCK = ("rrt", "est", "kpiece1")
 
 
@@ -176,7 +177,7 @@ def stock_rates(model, zs, zg, time_limit: float, repeats: int) -> dict:
         props, secs = [], []
         for rep in range(repeats):
             res = elast_ompl.plan_with(name, model, zs, zg, ElastCfg(n_iter=10**9, seed=rep),
-                                       time_limit=time_limit)
+                                       time_limit=time_limit, quiet=True, reseed_ompl=True)
             props.append(int(res.n_iter_done))
             secs.append(float(res.time_s))
         out[name] = {"prop_per_s": sum(props) / sum(secs), "propagations": props,

@@ -18,11 +18,12 @@ from pathlib import Path
 
 import envs
 from training import as_training_data, profile, train
+from training.paths import DATA_DIR
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data", default="data/BlockS")
+    ap.add_argument("--data", default=str(DATA_DIR / "BlockS"))
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     if not (Path(args.data) / "meta.json").exists():

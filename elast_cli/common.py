@@ -9,14 +9,17 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["resolve_env", "short_name", "MODELS_DIR", "default_model_path", "load_model",
+# the one short name of an environment (``envs.short_name``: "elast/BlockS-v0" -> "BlockS");
+# envs imports neither torch nor the simulators, so the parser still starts without them
+from envs import short_name
+
+# shipped bundles, models/<ShortName>/ at the repository root (override: ELAST_MODELS);
+# training.paths imports without torch, so the parser still starts without it
+from training.paths import MODELS_DIR
+
+__all__ = ["resolve_env", "MODELS_DIR", "default_model_path", "load_model",
            "write_json", "bundle_sha", "setup_logging", "UsageError", "CommandError", "count",
            "non_negative", "seconds", "check_out_dir", "check_out_file", "check_difficulty"]
-
-#: shipped bundles: models/<ShortName>/ at the repository root (override: ELAST_MODELS);
-#: the same directory as ``training.bundle.SHIPPED_MODELS_DIR`` (kept apart so that the
-#: command's parser starts without importing torch; a unit test checks they agree)
-MODELS_DIR = Path(os.environ.get("ELAST_MODELS", Path(__file__).resolve().parents[1] / "models"))
 
 
 class UsageError(Exception):
@@ -155,11 +158,6 @@ def check_difficulty(env_id: str, difficulty: str | None) -> str | None:
     return d
 
 
-def short_name(env_id: str) -> str:
-    """'elast/BlockS-v0' -> 'BlockS'."""
-    return env_id.split("/")[-1].rsplit("-v", 1)[0]
-
-
 def default_model_path(env_id: str) -> Path:
     return MODELS_DIR / short_name(env_id)
 
@@ -210,12 +208,12 @@ def check_trained_dynamics(model: str | Path | None, env, env_id: str) -> None:
     cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
     if not trained or cfg is None or not dataclasses.is_dataclass(cfg):
         return
-    from envs.base import LEGACY_CFG_DEFAULTS, settings_differ
+    from envs.base import setting_value, settings_differ
     now = json.loads(json.dumps(dataclasses.asdict(cfg)))
     diff = settings_differ(trained, now, ignore=("data_policy",))
     if diff:
-        was = ", ".join(f"{k}={trained.get(k, LEGACY_CFG_DEFAULTS.get(k))!r}" for k in diff)
-        has = ", ".join(f"{k}={now.get(k)!r}" for k in diff)
+        was = ", ".join(f"{k}={setting_value(trained, k)!r}" for k in diff)
+        has = ", ".join(f"{k}={setting_value(now, k)!r}" for k in diff)
         name = short_name(env_id)
         raise CommandError(f"{path} was trained on data collected with {was}; this "
                            f"environment has {has}: collect and train again for these settings "

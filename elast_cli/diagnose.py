@@ -93,7 +93,7 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
                          f"{sorted(cal.log_density_thresholds)}")
     thr = cal.log_density_thresholds[int(tau_t)]
     z_all = _latents_per_context(model, ds)
-    n, t1, d = z_all.shape
+    d = z_all.shape[2]
     u = env.unwrapped
     geodesic = hasattr(u, "geodesic_distances")
     if not geodesic and not hasattr(u, "state_distances"):
@@ -102,15 +102,8 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     # the points true distances are measured between: the block's (or joint) position
     # where there is a geodesic, the whole true state otherwise
     pos_all = ds.states[..., :2] if geodesic else ds.states
+    eps, m0, ctx0 = _first_context(model, ds, len(z_all))
 
-    # one context (or the only one) for the per-model calls below
-    if ds.context_index is not None:
-        c0 = ds.context_index[0]
-        eps = np.flatnonzero(ds.context_index == c0)
-        m0 = model.bind_context(ds.context_images[c0])
-        ctx0 = ds.context_params[c0]
-    else:
-        eps, m0, ctx0 = np.arange(n), model, None
     def true_d(P, Q):
         if geodesic:
             return u.geodesic_distances(P, Q, context=ctx0)
@@ -119,12 +112,48 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     z_e, pos_e, a_e = z_all[eps], pos_all[eps], ds.actions[eps]
     z, zn = z_e[:, :-1].reshape(-1, d), z_e[:, 1:].reshape(-1, d)
     a = a_e.reshape(-1, a_e.shape[-1])
+    retrieval = _retrieval(m0, z_e, a_e, k, rng)
+    # dynamics error relative to d_avg
+    pred = m0.predict(z, a).mean(0)
+    dyn_rel = float(np.linalg.norm(pred - zn, axis=1).mean() / cal.d_avg)
+    auc, false_rej = _density_separation(m0, z, zn, thr, rng)
+    zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, pos_e.shape[-1])
+    if geodesic:
+        lat_sp = latent_position_spearman(zf, pf, n_pairs, rng)
+    else:  # no position apart from the state: latent against the state distance
+        i, j = rng.integers(0, len(zf), (2, n_pairs))
+        lat_sp = float(spearmanr(np.linalg.norm(zf[i] - zf[j], axis=1),
+                                 true_d(pf[i], pf[j])).statistic)
+    graph_sp, n_graph_pairs = _graph_geodesic_spearman(m0, zf, pf, thr, true_d, n_graph, knn,
+                                                       rng)
+    walls = (_wall_figures(m0, env, zf, pf, ctx0, r_neigh, thr, true_d, rng) if geodesic
+             else _NO_WALL_FIGURES | {"latent_geodesic_spearman": lat_sp})
+    return DiagnoseResult(
+        env_id=getattr(model, "env_id", ""), encoder_kind=getattr(model, "encoder_kind", ""),
+        n_transitions=int(len(z)), tau_t=float(tau_t), retrieval_top1=float(retrieval),
+        latent_position_spearman=lat_sp, graph_geodesic_spearman=graph_sp,
+        graph_pairs=n_graph_pairs, dynamics_rel_error=dyn_rel, density_auc=auc,
+        false_rejection=false_rej, **walls, d_avg=float(cal.d_avg), r_neigh=float(r_neigh),
+        true_distance="geodesic" if geodesic else "state")
 
-    # retrieval: k-step ensemble-mean rollout against 64 candidates
+
+def _first_context(model, ds, n: int):
+    """(episodes, model bound to it, its context parameters) of the first context (every
+    episode, the model and None without contexts): the per-model calls use this one."""
+    if ds.context_index is None:
+        return np.arange(n), model, None
+    c0 = ds.context_index[0]
+    return (np.flatnonzero(ds.context_index == c0), model.bind_context(ds.context_images[c0]),
+            ds.context_params[c0])
+
+
+def _retrieval(m0, z_e: np.ndarray, a_e: np.ndarray, k: int, rng: np.random.Generator) -> float:
+    """Top-1 retrieval: a k-step ensemble-mean rollout against 64 candidates, how often the
+    true k-step successor is the closest."""
     hits, trials = 0, 0
-    T = t1 - 1
+    T = z_e.shape[1] - 1
     for _ in range(max(1, 2000 // 64)):
-        ei = rng.integers(0, len(eps), 64)
+        ei = rng.integers(0, len(z_e), 64)
         ti = rng.integers(0, T - k + 1, 64)
         zp = z_e[ei, ti]
         for i in range(k):
@@ -133,29 +162,25 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
         dist = ((zp[:, None] - cand[None]) ** 2).sum(-1)
         hits += int((dist.argmin(1) == np.arange(64)).sum())
         trials += 64
-    retrieval = hits / trials
+    return hits / trials
 
-    # dynamics error relative to d_avg
-    pred = m0.predict(z, a).mean(0)
-    dyn_rel = float(np.linalg.norm(pred - zn, axis=1).mean() / cal.d_avg)
 
-    # density: true transitions vs random pairs
+def _density_separation(m0, z: np.ndarray, zn: np.ndarray, thr: float,
+                        rng: np.random.Generator) -> tuple[float, float]:
+    """(ROC AUC of the density on true transitions against random pairs, the fraction of
+    true transitions it rejects at ``thr``)."""
     logd_true = m0.log_density(z, zn)
     i, j = rng.integers(0, len(z), (2, len(z)))
     logd_rand = m0.log_density(z[i], zn[j])
     auc = float(roc_auc_score(np.r_[np.ones(len(z)), np.zeros(len(z))],
                               np.r_[logd_true, logd_rand]))
-    false_rej = float((logd_true < thr).mean())
+    return auc, float((logd_true < thr).mean())
 
-    zf, pf = z_e.reshape(-1, d), pos_e.reshape(-1, pos_e.shape[-1])
-    if geodesic:
-        lat_sp = latent_position_spearman(zf, pf, n_pairs, rng)
-    else:  # no position apart from the state: latent against the state distance
-        i, j = rng.integers(0, len(zf), (2, n_pairs))
-        lat_sp = float(spearmanr(np.linalg.norm(zf[i] - zf[j], axis=1),
-                                 true_d(pf[i], pf[j])).statistic)
 
-    # graph of accepted short latent edges vs true geodesic
+def _graph_geodesic_spearman(m0, zf, pf, thr, true_d, n_graph: int, knn: int,
+                             rng: np.random.Generator) -> tuple[float, int]:
+    """Shortest paths over a knn graph of accepted short latent edges against the true
+    distance: (Spearman's rank correlation, pairs it is computed over)."""
     sel = rng.choice(len(zf), min(n_graph, len(zf)), replace=False)
     zg, pg = zf[sel], pf[sel]
     nn = NearestNeighbors(n_neighbors=knn + 1).fit(zg)
@@ -172,36 +197,36 @@ def diagnose(model, ds, env, *, tau_t: float = 2.0, k: int = 1, seed: int = 0,
     geo = true_d(P, Q)
     fin = np.isfinite(lg) & np.isfinite(geo)
     graph_sp = float(spearmanr(lg[fin], geo[fin]).statistic) if fin.sum() > 10 else float("nan")
+    return graph_sp, int(fin.sum())
 
-    if geodesic:
-        wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
-            m0, env, zf, pf, ctx0, r_neigh, thr, rng)
-        wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
-            m0, env, zf, pf, ctx0, 3 * r_neigh, thr, rng)
-        # latent distance against the true geodesic (for reference beside the position one)
-        gi, gj = rng.integers(0, len(pf), (2, 3000))
-        geo_pairs = true_d(pf[gi], pf[gj])
-        okg = np.isfinite(geo_pairs)
-        lat_geo = float(spearmanr(np.linalg.norm(zf[gi] - zf[gj], axis=1)[okg],
-                                  geo_pairs[okg]).statistic)
-    else:
-        nan = float("nan")
-        wall_rej, n_wall, same_rej, n_same, n_near = nan, 0, nan, 0, 0
-        wall_rej3, n_wall3, same_rej3, n_same3 = nan, 0, nan, 0
-        lat_geo = lat_sp
 
-    return DiagnoseResult(
-        env_id=getattr(model, "env_id", ""), encoder_kind=getattr(model, "encoder_kind", ""),
-        n_transitions=int(len(z)), tau_t=float(tau_t), retrieval_top1=float(retrieval),
-        latent_position_spearman=lat_sp, graph_geodesic_spearman=graph_sp,
-        graph_pairs=int(fin.sum()), dynamics_rel_error=dyn_rel, density_auc=auc,
-        false_rejection=false_rej, wall_shortcut_rejection=wall_rej,
-        wall_shortcut_pairs=n_wall, same_side_rejection=same_rej,
-        same_side_pairs=n_same, wall_shortcut_rejection_3r=wall_rej3,
-        wall_shortcut_pairs_3r=n_wall3, same_side_rejection_3r=same_rej3,
-        same_side_pairs_3r=n_same3, latent_geodesic_spearman=lat_geo,
-        near_pairs=n_near, d_avg=float(cal.d_avg), r_neigh=float(r_neigh),
-        true_distance="geodesic" if geodesic else "state")
+#: the wall figures of an environment without a geodesic (undefined)
+_NO_WALL_FIGURES = {
+    "wall_shortcut_rejection": float("nan"), "wall_shortcut_pairs": 0,
+    "same_side_rejection": float("nan"), "same_side_pairs": 0,
+    "wall_shortcut_rejection_3r": float("nan"), "wall_shortcut_pairs_3r": 0,
+    "same_side_rejection_3r": float("nan"), "same_side_pairs_3r": 0, "near_pairs": 0}
+
+
+def _wall_figures(m0, env, zf, pf, ctx0, r_neigh: float, thr: float, true_d,
+                  rng: np.random.Generator) -> dict:
+    """The wall-shortcut figures (within r_neigh and 3 r_neigh) and the latent distance's
+    rank correlation with the true geodesic, as DiagnoseResult fields."""
+    wall_rej, n_wall, same_rej, n_same, n_near = _shortcuts(
+        m0, env, zf, pf, ctx0, r_neigh, thr, rng)
+    wall_rej3, n_wall3, same_rej3, n_same3, _ = _shortcuts(
+        m0, env, zf, pf, ctx0, 3 * r_neigh, thr, rng)
+    # latent distance against the true geodesic (for reference beside the position one)
+    gi, gj = rng.integers(0, len(pf), (2, 3000))
+    geo_pairs = true_d(pf[gi], pf[gj])
+    okg = np.isfinite(geo_pairs)
+    lat_geo = float(spearmanr(np.linalg.norm(zf[gi] - zf[gj], axis=1)[okg],
+                              geo_pairs[okg]).statistic)
+    return {"wall_shortcut_rejection": wall_rej, "wall_shortcut_pairs": n_wall,
+            "same_side_rejection": same_rej, "same_side_pairs": n_same,
+            "wall_shortcut_rejection_3r": wall_rej3, "wall_shortcut_pairs_3r": n_wall3,
+            "same_side_rejection_3r": same_rej3, "same_side_pairs_3r": n_same3,
+            "latent_geodesic_spearman": lat_geo, "near_pairs": n_near}
 
 
 def latent_position_spearman(z: np.ndarray, pos: np.ndarray, n_pairs: int,

@@ -2,7 +2,7 @@
 projection of the latent space (scikit-learn), and GIFs of executed episodes.
 
 The drawing helpers here (``pyplot``, ``save_figure``, ``isomap_2d``, ``draw_tree``,
-``draw_workspace``) are shared with the report figures in ``elast_cli.report_figures``.
+``draw_workspace``) are shared with the report figures in ``elast_cli.report.figures``.
 """
 
 from __future__ import annotations

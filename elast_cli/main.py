@@ -182,7 +182,17 @@ def build_parser() -> argparse.ArgumentParser:
                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     sub = p.add_subparsers(dest="cmd", required=True)
+    _add_training_parsers(sub)
+    _add_companion_parsers(sub)
+    _add_data_tool_parsers(sub)
+    from elast_cli import planning, report
+    planning.add_parsers(sub)
+    report.add_parser(sub)
+    return p
 
+
+def _add_training_parsers(sub) -> None:
+    """`elast collect` and `elast train`."""
     c = sub.add_parser("collect", help="collect a random-policy dataset")
     c.add_argument("env")
     c.add_argument("--out", required=True)
@@ -214,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
+
+def _add_companion_parsers(sub) -> None:
+    """`elast train-proposal` and `elast train-baseline`: models trained beside a bundle."""
+
     def companion(name: str, help_: str, where: str, func) -> argparse.ArgumentParser:
         """A model trained beside a bundle: its env, data, bundle and training flags."""
         c = sub.add_parser(name, help=help_)
@@ -236,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
                   cmd_train_baseline)
     b.add_argument("--kind", choices=["gcbc", "visual_gcbc"], required=True)
 
+
+def _add_data_tool_parsers(sub) -> None:
+    """`elast export-minari` and `elast diagnose`."""
     x = sub.add_parser("export-minari", help="write a dataset as a Minari dataset "
                        "(optional: pip install minari h5py)")
     x.add_argument("env")
@@ -254,11 +271,6 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--tau-t", type=int, choices=[1, 2, 3, 5], default=2)
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_diagnose)
-
-    from elast_cli import planning, report
-    planning.add_parsers(sub)
-    report.add_parser(sub)
-    return p
 
 
 def _stop(signum, frame):  # SIGTERM ends a command like Ctrl-C: stop, keep what is done

@@ -35,15 +35,13 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
     The experiment is named ``<Env>_latent_query`` (OMPL's log parser keeps only a name's
     last word); the planner settings (ElastCfg and the budget) are experiment parameters;
     ``variant`` (an ablation's name) is appended to ELAST's planner name
-    (``ELAST_no_rewire``), so Planner Arena tells the variants apart. OMPL's progress goes to
-    stderr, never to stdout."""
-    from ompl import base as ob
-    from ompl import tools as ot
+    (``ELAST_no_rewire``), so Planner Arena tells the variants apart. `elast benchmark`'s
+    OMPL console log is set to warnings here, and OMPL's progress goes to stderr, never to
+    stdout."""
+    from elast_ompl import ElastCfg, build_problem, quiet_ompl
+    from envs import short_name
 
-    from elast_ompl import ElastCfg, build_problem, make_planner, quiet_ompl
-    from elast_ompl.problem import path_to_arrays
-
-    short = env_id.split("/")[-1].rsplit("-v", 1)[0]
+    short = short_name(env_id)
     cfg = ElastCfg.for_env(short, seed=seed, **planner_overrides)
     if n_iter is not None:
         cfg = cfg.replace(n_iter=n_iter)
@@ -52,60 +50,89 @@ def run_benchmark(model, z_start: np.ndarray, z_goal: np.ndarray, planners: list
     out.mkdir(parents=True, exist_ok=True)
     log_path, db_path = out / "benchmark.log", out / "benchmark.db"
     quiet_ompl("warn")
-    extra: dict[str, list[tuple[float, int]]] = {}
     with build_problem(model, z_start, z_goal, cfg) as prob:
-        bench = ot.Benchmark(prob.ss, f"{short}_latent_query")
-        for key, value in experiment_parameters(cfg, time_limit, seed).items():
-            bench.addExperimentParameter(key, *value)
-        made = []
-        for name in planners:
-            p = make_planner(name, prob.si, model, cfg, builtin_checker=prob.builtin_checker)
-            if name == "elast" and variant:
-                p.setName(f"ELAST_{variant}")
-            made.append(p)
-            bench.addPlanner(p)
-
-        def post_run(planner, run) -> None:
-            name = planner.getName()
-            last = getattr(planner, "last_result", None)
-            if last is not None:
-                rec = (float(last.goal_distance), int(last.n_nodes))
-            else:
-                pd = ob.PlannerData(prob.si)
-                planner.getPlannerData(pd)
-                size = int(pd.numVertices())
-                del pd
-                dist = float(np.linalg.norm(prob.z_start - prob.z_goal))
-                if prob.ss.haveSolutionPath():
-                    lat, _, _ = path_to_arrays(prob.ss.getSolutionPath(), prob.dim,
-                                               prob.action_dim)
-                    dist = float(np.linalg.norm(lat[-1] - prob.z_goal))
-                rec = (dist, size)
-            extra.setdefault(name, []).append(rec)
-
-        bench.setPostRunEvent(post_run)
-        # time, memory, runs, progress update period, progress bar, save console, simplify
-        req = ot.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False)
-        t0 = time.perf_counter()
-        with _stdout_to_stderr():  # OMPL prints its progress bar on the C stdout
-            bench.benchmark(req)
-        wall = time.perf_counter() - t0
-        bench.saveResultsToFile(str(log_path))
-        bench.setPostRunEvent(lambda planner, run: None)
-        del bench, made
+        extra, wall = _benchmark_runs(prob, model, cfg, planners, variant, f"{short}_latent_query",
+                                      experiment_parameters(cfg, time_limit, seed),
+                                      (time_limit, memory_mb, runs), log_path)
+        goal_radius = prob.goal_radius
     add_run_columns(log_path, extra)
     _statistics(log_path, db_path)
     summary = {"env_id": env_id, "runs": runs, "time_limit_s": time_limit,
                "n_iter": cfg.n_iter, "wall_s": wall, "log": str(log_path), "db": str(db_path),
-               "planners": {}}
-    for name, recs in extra.items():
-        d = np.array([r[0] for r in recs])
-        s = np.array([r[1] for r in recs])
-        summary["planners"][name] = {
-            "runs": len(recs), "goal_distance_median": float(np.median(d)),
-            "reached_fraction": float((d <= prob.goal_radius + 1e-6).mean()),
-            "tree_size_median": float(np.median(s))}
+               "planners": {name: _planner_summary(recs, goal_radius)
+                            for name, recs in extra.items()}}
     return summary
+
+
+def _benchmark_runs(prob, model, cfg, planners: list[str], variant: str | None,
+                    experiment: str, parameters: dict, request: tuple[float, float, int],
+                    log_path: Path) -> tuple[dict[str, list[tuple[float, int]]], float]:
+    """Run ``ompl.tools.Benchmark`` on the problem and save its log to ``log_path``:
+    ({planner: [(final goal distance, tree size) per run]}, wall seconds). ``request``:
+    (time limit, memory MB, runs)."""
+    from ompl import tools as ot
+
+    from elast_ompl import make_planner
+
+    extra: dict[str, list[tuple[float, int]]] = {}
+    bench = ot.Benchmark(prob.ss, experiment)
+    for key, value in parameters.items():
+        bench.addExperimentParameter(key, *value)
+    made = []
+    for name in planners:
+        p = make_planner(name, prob.si, model, cfg, builtin_checker=prob.builtin_checker)
+        if name == "elast" and variant:
+            p.setName(f"ELAST_{variant}")
+        made.append(p)
+        bench.addPlanner(p)
+    bench.setPostRunEvent(_run_recorder(prob, extra))
+    time_limit, memory_mb, runs = request
+    # time, memory, runs, progress update period, progress bar, save console, simplify
+    req = ot.Request(time_limit, memory_mb, int(runs), 0.5, True, False, False)
+    t0 = time.perf_counter()
+    with _stdout_to_stderr():  # OMPL prints its progress bar on the C stdout
+        bench.benchmark(req)
+    wall = time.perf_counter() - t0
+    bench.saveResultsToFile(str(log_path))
+    bench.setPostRunEvent(lambda planner, run: None)
+    del bench, made
+    return extra, wall
+
+
+def _run_recorder(prob, extra: dict[str, list[tuple[float, int]]]):
+    """Benchmark's post-run event: append (final latent distance to goal, tree size) of
+    the run to ``extra[planner name]`` (ELAST's from its result, a stock planner's from
+    its planner data and the solution path)."""
+    from ompl import base as ob
+
+    from elast_ompl.spaces import path_to_arrays
+
+    def post_run(planner, run) -> None:
+        name = planner.getName()
+        last = getattr(planner, "last_result", None)
+        if last is not None:
+            rec = (float(last.goal_distance), int(last.n_nodes))
+        else:
+            pd = ob.PlannerData(prob.si)
+            planner.getPlannerData(pd)
+            size = int(pd.numVertices())
+            del pd
+            dist = float(np.linalg.norm(prob.z_start - prob.z_goal))
+            if prob.ss.haveSolutionPath():
+                lat, _, _ = path_to_arrays(prob.ss.getSolutionPath(), prob.dim,
+                                           prob.action_dim)
+                dist = float(np.linalg.norm(lat[-1] - prob.z_goal))
+            rec = (dist, size)
+        extra.setdefault(name, []).append(rec)
+    return post_run
+
+
+def _planner_summary(recs: list[tuple[float, int]], goal_radius: float) -> dict:
+    d = np.array([r[0] for r in recs])
+    s = np.array([r[1] for r in recs])
+    return {"runs": len(recs), "goal_distance_median": float(np.median(d)),
+            "reached_fraction": float((d <= goal_radius + 1e-6).mean()),
+            "tree_size_median": float(np.median(s))}
 
 
 def experiment_parameters(cfg, time_limit: float, seed: int) -> dict[str, tuple[str, str]]:

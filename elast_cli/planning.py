@@ -29,14 +29,15 @@ from elast_cli.common import (
     non_negative_float,
     resolve_env,
     seconds,
-    short_name,
     unit_interval,
     write_json,
 )
 from elast_ompl.mpc import EXECUTORS
 from elast_ompl.planner.cfg import ACTION_SAMPLERS, TAU_E_CHOICES, TAU_T_CHOICES
+from envs import short_name
 
-__all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES"]
+__all__ = ["add_parsers", "run_case", "CaseResult", "PLANNER_ALIASES", "PlanSettings", "Planning",
+           "build_planning", "planner_cfg", "evaluate", "replay_cases"]
 
 log = logging.getLogger(__name__)
 
@@ -59,51 +60,112 @@ ABLATIONS: dict[str, dict] = {
 }
 
 
-def planner_overrides(args) -> dict:
-    """ElastCfg fields set on the command line (an --ablation first, flags over it)."""
-    out = dict(ablation_overrides(getattr(args, "ablation", None)))
-    if getattr(args, "tau_t", None) is not None:
-        out["tau_t"] = args.tau_t
-    if getattr(args, "tau_e", None) is not None:
-        out["tau_e"] = args.tau_e
-    tol = getattr(args, "edge_replay_tol", None)
-    if tol is not None:
+@dataclass(frozen=True)
+class PlanSettings:
+    """What a planning command plans with: the settings `elast plan`, `elast evaluate` and
+    `elast benchmark` share (their flags, one field each, None: the task's default), without
+    what only one command has (cases, output paths). ``seed`` is the planner and case seed
+    (case i of an evaluation has seed ``seed * 100000 + i``); ``model`` a bundle directory
+    (None: the shipped one); ``edge_replay_tol`` is kept as given (a number, or "none": no
+    tolerance); ``control_duration`` is (MIN, MAX) model steps.
+
+    Built from a command line by ``from_args``, or directly (the evaluation grid's cells);
+    ``argv`` gives the flags that mean the same settings, for a command line to show or to
+    replay. ``build_planning`` turns settings into what an MPC episode runs with."""
+
+    env: str
+    difficulty: str | None = None
+    planner: str = "elast"
+    model: str | None = None
+    seed: int = 0
+    n_iter: int | None = None
+    time_limit: float | None = None
+    tau_t: int | None = None
+    tau_e: int | None = None
+    edge_replay_tol: str | None = None
+    ablation: str | None = None
+    action_sampler: str | None = None
+    proposal_uniform_fraction: float | None = None
+    control_duration: tuple[int, int] | None = None
+    step_cost: float | None = None
+    executor: str | None = None
+    n_replan: int | None = None
+    feedback: str | None = None
+    shortcut: int | None = None
+    cem_iterations: int | None = None
+    cem_horizon: int | None = None
+    cem_candidates: int | None = None
+    cem_elite: int | None = None
+
+    @classmethod
+    def from_args(cls, args, **changes) -> PlanSettings:
+        """The settings of a parsed command line (an attribute it lacks keeps its default;
+        ``changes`` replace fields, e.g. the planner of a multi-planner command)."""
+        given = {f.name: getattr(args, f.name, f.default) for f in dataclasses.fields(cls)}
+        return cls(**(given | changes))
+
+    def argv(self) -> list[str]:
+        """The command-line arguments for these settings: the environment, then, in field
+        order, ``--planner`` and every flag whose value is not its default."""
+        out = [self.env]
+        for f in dataclasses.fields(self)[1:]:
+            value = getattr(self, f.name)
+            if value != f.default or f.name == "planner":
+                out += ["--" + f.name.replace("_", "-"), _flag_text(value)]
+        return out
+
+
+def _flag_text(value) -> str:
+    """A settings value as its flag takes it (a control duration (N, N) as "N", (LO, HI) as
+    "LO-HI"; a float in its shortest exact form)."""
+    if isinstance(value, tuple):
+        lo, hi = value
+        return str(lo) if lo == hi else f"{lo}-{hi}"
+    return str(value)
+
+
+def planner_overrides(s: PlanSettings) -> dict:
+    """ElastCfg fields the settings give (an ablation first, explicit settings over it),
+    with the MPC loop's ``MPC_KEYS`` riding along (``mpc_cfg`` takes them out)."""
+    out = dict(ablation_overrides(s.ablation))
+    if s.tau_t is not None:
+        out["tau_t"] = s.tau_t
+    if s.tau_e is not None:
+        out["tau_e"] = s.tau_e
+    if s.edge_replay_tol is not None:
+        tol = s.edge_replay_tol
         out["edge_replay_tol"] = None if str(tol).lower() == "none" else float(tol)
-    if getattr(args, "action_sampler", None) is not None:
-        out["action_sampler"] = args.action_sampler
-    if getattr(args, "proposal_uniform_fraction", None) is not None:
-        out["proposal_uniform_fraction"] = args.proposal_uniform_fraction
-    if getattr(args, "control_duration", None) is not None:
-        out["min_duration"], out["max_duration"] = args.control_duration
-    if getattr(args, "step_cost", None) is not None:
-        out["step_cost"] = args.step_cost
-    for key in MPC_KEYS:  # the MPC loop's settings ride along; mpc_cfg takes them out
-        if getattr(args, key, None) is not None:
-            out[key] = getattr(args, key)
+    if s.action_sampler is not None:
+        out["action_sampler"] = s.action_sampler
+    if s.proposal_uniform_fraction is not None:
+        out["proposal_uniform_fraction"] = s.proposal_uniform_fraction
+    if s.control_duration is not None:
+        out["min_duration"], out["max_duration"] = s.control_duration
+    if s.step_cost is not None:
+        out["step_cost"] = s.step_cost
+    for key in MPC_KEYS:
+        if getattr(s, key) is not None:
+            out[key] = getattr(s, key)
     return out
 
 
-def tree_sampler(args, env_id: str) -> str | None:
-    """The action sampler the tree planners of a command will use (``--action-sampler``,
-    else the task's default), so that a model without the proposal it needs is refused
-    before any work; None for a baseline (it draws no expansion actions)."""
-    given = getattr(args, "action_sampler", None)
-    if given is not None:
-        return given
-    planners = [getattr(args, "planner", None),
-                *str(getattr(args, "planners", "") or "").split(",")]
-    names = [_planner(p) for p in planners if p and p.strip()]
-    if names and all(p in BASELINES for p in names):
+def tree_sampler(s: PlanSettings, env_id: str) -> str | None:
+    """The action sampler the settings' tree planner will use (``action_sampler``, else the
+    task's default), so that a model without the proposal it needs is refused before any
+    work; None for a baseline (it draws no expansion actions)."""
+    if s.action_sampler is not None:
+        return s.action_sampler
+    if _planner(s.planner) in BASELINES:
         return None
     from elast_ompl.planner.cfg import env_defaults
     return env_defaults(short_name(env_id)).action_sampler
 
 
-def _load_model(args, env_id: str):
-    """``load_model`` for a planning command: its ``--model`` (or the shipped bundle), with
-    the action proposal its tree planners will need checked now."""
-    return load_model(env_id, args.model, tree_sampler(args, env_id),
-                      sampler_given=getattr(args, "action_sampler", None) is not None)
+def _load_model(s: PlanSettings, env_id: str):
+    """``load_model`` for planning settings: their ``model`` (or the shipped bundle), with
+    the action proposal their tree planner will need checked now."""
+    return load_model(env_id, s.model, tree_sampler(s, env_id),
+                      sampler_given=s.action_sampler is not None)
 
 
 def control_duration(text: str) -> tuple[int, int]:
@@ -130,16 +192,16 @@ def ablation_overrides(name: str | None) -> dict:
                          "(the beta-VAE ablations are models: --model models/BlockS_vae)") from None
 
 
-def cem_overrides(args) -> dict:
-    """CEMCfg fields set on the command line."""
+def cem_overrides(s: PlanSettings) -> dict:
+    """CEMCfg fields the settings give."""
     out = {}
     for flag, name in (("cem_iterations", "iterations"), ("cem_horizon", "horizon"),
                        ("cem_candidates", "candidates"), ("cem_elite", "elite")):
-        v = getattr(args, flag, None)
+        v = getattr(s, flag)
         if v is not None:
             out[name] = v
-    if getattr(args, "action_sampler", None) is not None:
-        out["action_sampler"] = args.action_sampler
+    if s.action_sampler is not None:
+        out["action_sampler"] = s.action_sampler
     return out
 
 
@@ -172,12 +234,19 @@ def make_controller(planner: str, model_path: Path | None, env_id: str, seed: in
 
 
 def single_thread() -> None:
-    """One BLAS and one torch thread: planning calls are small matrix products, and
-    threaded BLAS on a busy machine is up to 50x slower for them (measured here)."""
+    """One BLAS and one torch thread, and OMPL's console log at warnings: for the entry
+    points that plan (`elast plan`, `elast evaluate`, `elast benchmark`, a grid chunk, the
+    report's replays). Planning calls are small matrix products, for which threaded BLAS
+    costs more in synchronisation than it gains, the more so on a busy machine; planning
+    leaves OMPL's log level alone, and OMPL starts at "debug" (a stock planner's Info
+    lines on stdout)."""
     import torch
     from threadpoolctl import threadpool_limits
+
+    from elast_ompl import quiet_ompl
     threadpool_limits(1)
     torch.set_num_threads(1)
+    quiet_ompl("warn")
 
 
 def _planner(name: str) -> str:
@@ -185,7 +254,7 @@ def _planner(name: str) -> str:
         return PLANNER_ALIASES[name.strip().lower()]
     except KeyError:
         raise UsageError(f"unknown planner {name!r}; choose from "
-                         f"{sorted(set(PLANNER_ALIASES) - {'kpiece1'})}") from None
+                         f"{sorted(set(PLANNER_ALIASES) - {'kpiece'})}") from None
 
 
 @dataclass(frozen=True)
@@ -242,6 +311,58 @@ def recorded_cfg(controller, mpc) -> dict:
     return out
 
 
+GOAL_POLICIES = ("gcbc", "visual_gcbc")
+
+
+@dataclass(frozen=True)
+class Planning:
+    """What MPC episodes of ``settings`` run with: the resolved environment id, the checked
+    difficulty, the planner (an elast_ompl planner or a baseline name), the bundle
+    directory, the loaded model, a baseline's controller (None: the tree planners) and the
+    MPCCfg."""
+
+    settings: PlanSettings
+    env_id: str
+    difficulty: str | None
+    planner: str
+    model_path: Path
+    model: object | None
+    controller: object | None
+    cfg: object
+
+
+def build_planning(s: PlanSettings, *, keep_observations: bool = False,
+                   load: bool = True) -> Planning:
+    """The model, planner, controller and MPCCfg of ``s``: the one place every planning
+    command and the evaluation grid turn settings into an episode's configuration.
+
+    Settings that cannot mean anything are a UsageError before any loading. With ``load``
+    False nothing is read from disk (no model, no goal policy; CEM's and collocation's
+    controllers are configs only), enough to know the configuration a run records."""
+    env_id = resolve_env(s.env)
+    difficulty = check_difficulty(env_id, s.difficulty)
+    planner = _planner(s.planner)
+    _check_ablation(planner, s)
+    model = _load_model(s, env_id) if load else None
+    controller = None
+    if planner in ("cem", "collocation") or (load and planner in BASELINES):
+        controller = make_controller(planner, s.model, env_id, s.seed, cem_overrides(s))
+    cfg = mpc_cfg(env_id, s.n_iter, s.time_limit, s.seed, keep_observations=keep_observations,
+                  feedback=s.feedback, shortcut=s.shortcut, **planner_overrides(s))
+    model_path = Path(s.model) if s.model else default_model_path(env_id)
+    return Planning(s, env_id, difficulty, planner, model_path, model, controller, cfg)
+
+
+def planner_cfg(s: PlanSettings) -> dict:
+    """The ``planner_cfg`` an evaluation of ``s`` records (``recorded_cfg``), as JSON gives it
+    back, computed without loading anything (the evaluation grid compares it with a stored
+    chunk's to decide whether the chunk is stale); {} for a goal-conditioned policy."""
+    run = build_planning(s, load=False)
+    if run.planner in GOAL_POLICIES:
+        return {}
+    return json.loads(json.dumps(recorded_cfg(run.controller, run.cfg)))
+
+
 def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | None,
              controller=None):
     """Sample the test case of ``case_seed`` and run one MPC episode on it (with the
@@ -275,28 +396,22 @@ def final_distance(u, state: np.ndarray, goal: np.ndarray) -> float:
 # --- elast plan -------------------------------------------------------------------
 def cmd_plan(args) -> None:
     import envs
-    env_id = resolve_env(args.env)
-    args.difficulty = check_difficulty(env_id, args.difficulty)
+    s = PlanSettings.from_args(args)
     out = check_out_dir(args.out, "--out")
-    planner = _planner(args.planner)
-    _check_ablation(planner, args)
-    model = _load_model(args, env_id)
-    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed, keep_observations=True,
-                  feedback=args.feedback, shortcut=args.shortcut, **planner_overrides(args))
-    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-                  if planner in BASELINES else None)
-    case_seed = args.seed if args.case is None else args.seed * 100_000 + args.case
+    run = build_planning(s, keep_observations=True)
+    env_id, planner = run.env_id, run.planner
+    case_seed = s.seed if args.case is None else s.seed * 100_000 + args.case
     env = envs.make(env_id)
     try:
-        check_trained_dynamics(args.model, env, env_id)
+        check_trained_dynamics(s.model, env, env_id)
         out.mkdir(parents=True, exist_ok=True)
         single_thread()
-        task, ep, dist = run_case(env, model, planner, cfg, case_seed, args.difficulty,
-                                  controller)
+        task, ep, dist = run_case(env, run.model, planner, run.cfg, case_seed, run.difficulty,
+                                  run.controller)
     finally:
         env.close()
     from elast_cli.figures import save_episode_gif, save_plan_figure
-    fig = save_plan_figure(out / f"plan_{args.planner}.png", model, task, ep,
+    fig = save_plan_figure(out / f"plan_{args.planner}.png", run.model, task, ep,
                            title=f"{short_name(env_id)} {task.difficulty}, {args.planner}")
     gif = save_episode_gif(out / f"episode_{args.planner}.gif", ep.observations, task.goal_image)
     summary = {"env_id": env_id, "planner": planner, "seed": args.seed, "case": args.case,
@@ -391,13 +506,11 @@ class EvaluationInterrupted(KeyboardInterrupt):
         self.done, self.total, self.log = done, total, log
 
 
-def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty: str | None,
-             n_iter: int | None = None, time_limit: float | None = None, progress: bool = True,
-             controller=None, first_case: int = 0, feedback: str | None = None,
-             shortcut: int | None = None, case_log: CaseLog | None = None,
-             model_path: str | Path | None = None, **planner_overrides) -> dict:
-    """Success rate of ``planner`` over ``cases`` test cases (case i uses seed * 100000 + i,
-    i from ``first_case``); a baseline runs through its ``controller`` (make_controller).
+def evaluate(run: Planning, cases: int, first_case: int = 0, progress: bool = True,
+             case_log: CaseLog | None = None) -> dict:
+    """Success rate of ``run`` (``build_planning``) over ``cases`` test cases (case i uses
+    seed * 100000 + i, i from ``first_case``); a baseline runs through its controller.
+    The caller sets the process up for planning (``single_thread``), as the entry points do.
 
     With ``case_log`` every finished case is kept on disk at once and the cases a previous,
     interrupted run of the same settings finished are taken from it, not run again; an
@@ -405,31 +518,30 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
     from tqdm.auto import tqdm
 
     import envs
-    cfg = mpc_cfg(env_id, n_iter, time_limit, seed, feedback=feedback, shortcut=shortcut,
-                  **planner_overrides)
+    s, cfg, env_id, planner = run.settings, run.cfg, run.env_id, run.planner
+    model, controller, seed, difficulty = run.model, run.controller, s.seed, run.difficulty
     env = envs.make(env_id)
     try:
-        if model_path is not None:  # the bundle ``model`` came from; before the case log
-            check_trained_dynamics(model_path, env, env_id)
+        check_trained_dynamics(run.model_path, env, env_id)  # before the case log
+        step_limit = cfg.step_limit(env)  # n_max, or where None the env's own limit
         done = case_log.load() if case_log is not None else {}
         if case_log is not None:
             case_log.start()
     except BaseException:
         env.close()
         raise
-    single_thread()
     rows: list[CaseResult] = []
     t0 = time.perf_counter()
     try:
         bar = tqdm(range(first_case, first_case + cases), desc=f"evaluate {planner}",
                    disable=not progress)
         for i in bar:
-            s = seed * 100_000 + i
+            case_seed = seed * 100_000 + i
             if i in done:
                 rows.append(done[i])
                 continue
-            _, ep, dist = run_case(env, model, planner, cfg, s, difficulty, controller)
-            rows.append(CaseResult(i, s, bool(ep.success), int(ep.steps), ep.end_reason,
+            _, ep, dist = run_case(env, model, planner, cfg, case_seed, difficulty, controller)
+            rows.append(CaseResult(i, case_seed, bool(ep.success), int(ep.steps), ep.end_reason,
                                    [float(t) for t in ep.planning_times], int(ep.n_approximate),
                                    dist, int(ep.n_blocked)))
             if case_log is not None:
@@ -445,8 +557,8 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
     return {
         "env_id": env_id, "planner": planner, "difficulty": difficulty, "seed": seed,
         "n_cases": cases, "first_case": first_case, "n_iter": cfg.planner.n_iter,
-        "time_limit_s": time_limit,
-        "n_replan": cfg.n_replan, "n_max": cfg.n_max,
+        "time_limit_s": s.time_limit,
+        "n_replan": cfg.n_replan, "n_max": step_limit,
         "shortcut": cfg.shortcut if controller is None else None,  # the tree planners' executor
         "success_rate": float(succ.mean()) if len(succ) else 0.0,
         "steps_success_mean": float(np.mean(steps_ok)) if steps_ok else None,
@@ -457,103 +569,78 @@ def evaluate(env_id: str, model, planner: str, cases: int, seed: int, difficulty
         "resumed_cases": len(done),
         "planner_cfg": recorded_cfg(controller, cfg),
         "cases": [r.__dict__ for r in rows],
+        "ablation": s.ablation, "model": s.model or "shipped",
     }
 
 
-def _check_ablation(planner: str, args) -> None:
-    if getattr(args, "ablation", None) and planner in BASELINES:
+def _check_ablation(planner: str, s: PlanSettings) -> None:
+    """Refuse settings that a baseline ``planner`` has no use for (the tree planners'
+    expansion, execution and replanning settings)."""
+    if s.ablation and planner in BASELINES:
         raise UsageError(f"--ablation changes ELAST's planner; it does not apply to "
                          f"the {planner} baseline")
-    if getattr(args, "action_sampler", None) is not None and planner in (
-            "collocation", "gcbc", "visual_gcbc"):
+    if s.action_sampler is not None and planner in ("collocation", "gcbc", "visual_gcbc"):
         raise UsageError(f"--action-sampler picks the actions of ELAST's expansions, the "
                          f"stock planners' controls and CEM's first population; the "
                          f"{planner} baseline samples no actions")
-    if getattr(args, "proposal_uniform_fraction", None) is not None and planner in BASELINES:
+    if s.proposal_uniform_fraction is not None and planner in BASELINES:
         raise UsageError(f"--proposal-uniform-fraction mixes the tree planners' expansion "
                          f"actions; it does not apply to the {planner} baseline")
     for flag in ("control_duration", "step_cost", "executor", "n_replan"):
-        if getattr(args, flag, None) is not None and planner in BASELINES:
+        if getattr(s, flag) is not None and planner in BASELINES:
             raise UsageError(f"--{flag.replace('_', '-')} applies to the tree planners (ELAST, "
-                             f"rrt, est, kpiece); the {planner} baseline grows no tree and "
+                             f"rrt, est, kpiece1); the {planner} baseline grows no tree and "
                              f"executes and replans on its own schedule (Table 7)")
-    if getattr(args, "shortcut", None) is not None and planner in BASELINES:
+    if s.shortcut is not None and planner in BASELINES:
         raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
-                         f"kpiece); the {planner} baseline executes its own actions")
-
-
-def planner_cfg_from_args(args) -> dict:
-    """The planner configuration that `elast evaluate` with ``args`` records in its
-    ``planner_cfg`` (the report compares it to decide whether a stored chunk is stale)."""
-    env_id = resolve_env(args.env)
-    planner = _planner(args.planner)
-    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
-                  feedback=getattr(args, "feedback", None), **planner_overrides(args))
-    if planner in BASELINES and planner not in ("cem", "collocation"):
-        return {}  # a goal policy: nothing to load for that answer
-    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-                  if planner in BASELINES else None)
-    return json.loads(json.dumps(recorded_cfg(controller, cfg)))
+                         f"kpiece1); the {planner} baseline executes its own actions")
 
 
 def evaluate_from_args(args, keep_cases: bool = False) -> dict:
-    """``evaluate`` with the arguments of `elast evaluate` (also a report chunk's entry);
-    ``keep_cases`` keeps finished cases beside ``args.json`` (``CaseLog``) and resumes."""
-    env_id = resolve_env(args.env)
-    args.difficulty = check_difficulty(env_id, args.difficulty)
-    planner = _planner(args.planner)
-    _check_ablation(planner, args)
-    model = _load_model(args, env_id)
-    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-                  if planner in BASELINES else None)
-    log_ = None
+    """``evaluate`` with the arguments of `elast evaluate`; ``keep_cases`` keeps finished
+    cases beside ``args.json`` (``CaseLog``) and resumes."""
+    run = build_planning(PlanSettings.from_args(args))
+    case_log = None
     if keep_cases and args.json:
-        model_path = Path(args.model) if args.model else default_model_path(env_id)
-        baseline_sha = (bundle_sha(model_path / "baselines" / planner)
-                        if planner in ("gcbc", "visual_gcbc") else None)
-        settings = {"env_id": env_id, "planner": planner, "model": str(model_path),
-                    "model_sha256": bundle_sha(model_path), "baseline_sha256": baseline_sha,
-                    "difficulty": args.difficulty,
-                    "seed": args.seed, "first_case": args.first_case, "cases": args.cases,
-                    "ablation": args.ablation, "n_iter": args.n_iter,
-                    "time_limit": args.time_limit, "feedback": args.feedback,
-                    "shortcut": getattr(args, "shortcut", None),
-                    "overrides": planner_overrides(args), "cem": cem_overrides(args)}
-        if getattr(args, "action_sampler", None) not in (None, "uniform"):
-            # the proposal can be retrained beside an unchanged model
-            settings["proposal_sha256"] = bundle_sha(model_path / "proposal")
-        log_ = CaseLog(args.json, settings)
-    res = evaluate(env_id, model, planner, args.cases, args.seed,
-                   args.difficulty, n_iter=args.n_iter, time_limit=args.time_limit,
-                   progress=not args.quiet, controller=controller,
-                   first_case=args.first_case, feedback=args.feedback,
-                   shortcut=getattr(args, "shortcut", None), case_log=log_,
-                   model_path=args.model or default_model_path(env_id),
-                   **planner_overrides(args))
-    res["ablation"] = args.ablation
-    res["model"] = args.model or "shipped"
-    return res
+        case_log = CaseLog(args.json, _case_log_settings(run, args.cases, args.first_case))
+    return evaluate(run, args.cases, first_case=args.first_case, progress=not args.quiet,
+                    case_log=case_log)
 
 
-def replay_cases(args, cases: list[int], keep_observations: bool = False) -> list:
-    """Rerun test cases of an `elast evaluate` command line (episodes are deterministic
-    under their seeds): [(task, EpisodeResult)], for pictures of stored results."""
+def _case_log_settings(run: Planning, cases: int, first_case: int) -> dict:
+    """What an evaluation's case log must match to be resumed: the settings, the cases and
+    the checksums of the model and of the companion (baseline, proposal) it plans with."""
+    s, planner, model_path = run.settings, run.planner, run.model_path
+    baseline_sha = (bundle_sha(model_path / "baselines" / planner)
+                    if planner in GOAL_POLICIES else None)
+    settings = {"env_id": run.env_id, "planner": planner, "model": str(model_path),
+                "model_sha256": bundle_sha(model_path), "baseline_sha256": baseline_sha,
+                "difficulty": run.difficulty,
+                "seed": s.seed, "first_case": first_case, "cases": cases,
+                "ablation": s.ablation, "n_iter": s.n_iter,
+                "time_limit": s.time_limit, "feedback": s.feedback,
+                "shortcut": s.shortcut,
+                "overrides": planner_overrides(s), "cem": cem_overrides(s)}
+    if s.action_sampler not in (None, "uniform"):
+        # the proposal can be retrained beside an unchanged model
+        settings["proposal_sha256"] = bundle_sha(model_path / "proposal")
+    return settings
+
+
+def replay_cases(settings, cases: list[int], keep_observations: bool = False) -> list:
+    """Rerun test cases of planning ``settings`` (PlanSettings, or a parsed `elast evaluate`
+    command line; episodes are deterministic under their seeds): [(task, EpisodeResult)],
+    for pictures of stored results. The caller sets the process up for planning
+    (``single_thread``)."""
     import envs
-    env_id = resolve_env(args.env)
-    model = _load_model(args, env_id)
-    planner = _planner(args.planner)
-    controller = (make_controller(planner, args.model, env_id, args.seed, cem_overrides(args))
-                  if planner in BASELINES else None)
-    cfg = mpc_cfg(env_id, args.n_iter, args.time_limit, args.seed,
-                  keep_observations=keep_observations, feedback=getattr(args, "feedback", None),
-                  shortcut=getattr(args, "shortcut", None), **planner_overrides(args))
-    single_thread()
-    env = envs.make(env_id)
+    s = settings if isinstance(settings, PlanSettings) else PlanSettings.from_args(settings)
+    run = build_planning(s, keep_observations=keep_observations)
+    env = envs.make(run.env_id)
     try:
         out = []
         for i in cases:
-            task, ep, _ = run_case(env, model, planner, cfg, args.seed * 100_000 + i,
-                                   args.difficulty, controller)
+            task, ep, _ = run_case(env, run.model, run.planner, run.cfg, s.seed * 100_000 + i,
+                                   run.difficulty, run.controller)
             out.append((task, ep))
         return out
     finally:
@@ -563,6 +650,7 @@ def replay_cases(args, cases: list[int], keep_observations: bool = False) -> lis
 def cmd_evaluate(args) -> None:
     if args.json:
         check_out_file(args.json, "--json")
+    single_thread()
     try:
         res = evaluate_from_args(args, keep_cases=True)
     except EvaluationInterrupted as e:
@@ -579,7 +667,7 @@ def cmd_evaluate(args) -> None:
     if args.json:
         write_json(args.json, res)
         Path(str(args.json) + ".cases.jsonl").unlink(missing_ok=True)
-    print(f"{short_name(res['env_id'])} {args.difficulty or 'default'} {args.planner}: "
+    print(f"{short_name(res['env_id'])} {res['difficulty'] or 'default'} {args.planner}: "
           f"success {res['success_rate']:.2f} over {res['n_cases']} cases; planning time "
           f"median {res['planning_time_median_s'] or 0:.3f} s")
 
@@ -594,32 +682,34 @@ def cmd_benchmark(args) -> None:
                              "elast evaluate); a benchmark plans single queries, with "
                              "nothing executed")
     env_id = resolve_env(args.env)
-    args.difficulty = check_difficulty(env_id, args.difficulty)
+    check_difficulty(env_id, args.difficulty)
     check_out_dir(args.out, "--out")
     planners = [_planner(p) for p in args.planners.split(",") if p.strip()]
     if not planners:
-        raise UsageError("--planners names no planner; e.g. --planners elast,rrt,est,kpiece")
+        raise UsageError("--planners names no planner; e.g. --planners elast,rrt,est,kpiece1")
     not_ompl = [p for p in planners if p in BASELINES]
     if not_ompl:
         raise UsageError(f"--planners {','.join(not_ompl)}: elast benchmark runs the OMPL "
-                         "planners (elast, rrt, est, kpiece) through ompl.tools.Benchmark; "
+                         "planners (elast, rrt, est, kpiece1) through ompl.tools.Benchmark; "
                          "the baselines are not OMPL planners: compare them with elast "
                          "evaluate or elast report")
-    model = _load_model(args, env_id)
+    s = PlanSettings.from_args(args, planner=planners[0])
+    run = build_planning(s)  # the model, with every planner's settings checked
     env = envs.make(env_id)
     try:
-        check_trained_dynamics(args.model, env, env_id)
+        check_trained_dynamics(s.model, env, env_id)
         u = env.unwrapped
-        task = u.sample_task(np.random.default_rng(args.seed), args.difficulty)
+        task = u.sample_task(np.random.default_rng(s.seed), run.difficulty)
         start_image = u.render_state(task.start, task.context)
     finally:
         env.close()
-    bound = model.bind_context(task.context_image)
+    single_thread()  # the same threads as an episode's queries (and OMPL's log at warnings)
+    bound = run.model.bind_context(task.context_image)
     z_start, z_goal = bound.encode(np.stack([start_image, task.goal_image]))
     r = run_benchmark(bound, z_start, z_goal, planners, runs=args.runs,
-                      time_limit=args.time_limit, out_dir=Path(args.out), env_id=env_id,
-                      n_iter=args.n_iter, seed=args.seed, variant=args.ablation,
-                      **planner_overrides(args))
+                      time_limit=s.time_limit, out_dir=Path(args.out), env_id=env_id,
+                      n_iter=s.n_iter, seed=s.seed, variant=s.ablation,
+                      **planner_overrides(s))
     print(json.dumps(r, indent=1))
 
 
@@ -635,66 +725,69 @@ def _positive_int(text: str) -> int:
     return n
 
 
-def add_parsers(sub) -> None:
-    def common(p, cases=False):
-        p.add_argument("env")
-        p.add_argument("--model", default=None, help="bundle directory (default: shipped)")
-        p.add_argument("--difficulty", default=None, help="easy|medium|hard (env default)")
-        p.add_argument("--seed", type=non_negative, default=0)
-        p.add_argument("--n-iter", type=count, default=None,
-                       help="planner iterations (default: appendix Table 3)")
-        p.add_argument("--time-limit", type=seconds, default=None,
-                       help="seconds per planning query, the same for every planner "
-                            "(default: none; every planner stops at its iteration budget)")
-        p.add_argument("--tau-t", type=int, default=None, choices=TAU_T_CHOICES,
-                       help="density percentile")
-        p.add_argument("--tau-e", type=int, default=None, choices=TAU_E_CHOICES,
-                       help="variance percentile")
-        p.add_argument("--edge-replay-tol", default=None,
-                       help="executability tolerance of policy edges in d_avg, or 'none'")
-        p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
-                       help="an ELAST ablation of appendix D.2-D.5")
-        p.add_argument("--action-sampler", default=None, choices=ACTION_SAMPLERS,
-                       help="where expansion actions come from: uniform (the paper's, the "
-                            "default), learned (the bundle's action proposal given the "
-                            "state) or learned_goal (given the state and the goal); for "
-                            "CEM, learned seeds its first population with proposal rollouts")
-        p.add_argument("--proposal-uniform-fraction", type=unit_interval, default=None,
-                       help="with a learned sampler, the share of actions still drawn "
-                            "uniformly (default 0.2)")
-        p.add_argument("--control-duration", type=control_duration, default=None,
-                       metavar="N|MIN-MAX",
-                       help="model steps an expansion holds its action, N or drawn in "
-                            "MIN-MAX (the tree planners'; default: the task's, 1 where "
-                            "docs/PLANNER.md gives none)")
-        p.add_argument("--step-cost", type=non_negative_float, default=None,
-                       help="what each model step adds to an edge's cost, in d_avg, on top "
-                            "of its latent length (default: the task's, 0 where "
-                            "docs/PLANNER.md gives none)")
-        p.add_argument("--executor", default=None, choices=EXECUTORS,
-                       help="how the MPC loop acts between replans: policy (the one-step "
-                            "policy towards the next waypoint, the paper's) or plan (the "
-                            "plan's own actions, open loop); default: the task's")
-        p.add_argument("--n-replan", type=count, default=None,
-                       help="MPC steps between replans (default: the task's, appendix "
-                            "A.1.2 unless docs/PLANNER.md says otherwise)")
-        p.add_argument("--feedback", default=None, choices=["on", "off"],
-                       help="the MPC loop's execution feedback: a step that fell far short "
-                            "of the model's prediction blocks that transition for the rest "
-                            "of the episode (default: on for BlockParam, BlockParam8 and "
-                            "PlanarArm, off elsewhere)")
-        p.add_argument("--shortcut", type=_positive_int, default=None,
-                       help="the executor steers to the furthest of the next N waypoints "
-                            "that is one executable step away (default 4; 1: every waypoint "
-                            "in turn, as the paper's loop)")
-        for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
-                           ("elite", "elite size")):
-            p.add_argument(f"--cem-{name}", type=count, default=None,
-                           help=f"CEM {what} (default: appendix Table 7)")
+def add_settings_flags(p) -> None:
+    """The flags of the PlanSettings fields (the environment and every planning
+    setting), shared by `elast plan`, `elast evaluate` and `elast benchmark`."""
+    p.add_argument("env")
+    p.add_argument("--model", default=None, help="bundle directory (default: shipped)")
+    p.add_argument("--difficulty", default=None, help="easy|medium|hard (env default)")
+    p.add_argument("--seed", type=non_negative, default=0)
+    p.add_argument("--n-iter", type=count, default=None,
+                   help="planner iterations (default: appendix Table 3)")
+    p.add_argument("--time-limit", type=seconds, default=None,
+                   help="seconds per planning query, the same for every planner "
+                        "(default: none; every planner stops at its iteration budget)")
+    p.add_argument("--tau-t", type=int, default=None, choices=TAU_T_CHOICES,
+                   help="density percentile")
+    p.add_argument("--tau-e", type=int, default=None, choices=TAU_E_CHOICES,
+                   help="variance percentile")
+    p.add_argument("--edge-replay-tol", default=None,
+                   help="executability tolerance of policy edges in d_avg, or 'none'")
+    p.add_argument("--ablation", default=None, choices=sorted(ABLATIONS),
+                   help="an ELAST ablation of appendix D.2-D.5")
+    p.add_argument("--action-sampler", default=None, choices=ACTION_SAMPLERS,
+                   help="where expansion actions come from: uniform (the paper's, the "
+                        "default), learned (the bundle's action proposal given the "
+                        "state) or learned_goal (given the state and the goal); for "
+                        "CEM, learned seeds its first population with proposal rollouts")
+    p.add_argument("--proposal-uniform-fraction", type=unit_interval, default=None,
+                   help="with a learned sampler, the share of actions still drawn "
+                        "uniformly (default 0.2)")
+    p.add_argument("--control-duration", type=control_duration, default=None,
+                   metavar="N|MIN-MAX",
+                   help="model steps an expansion holds its action, N or drawn in "
+                        "MIN-MAX (the tree planners'; default: the task's, 1 where "
+                        "docs/PLANNER.md gives none)")
+    p.add_argument("--step-cost", type=non_negative_float, default=None,
+                   help="what each model step adds to an edge's cost, in d_avg, on top "
+                        "of its latent length (default: the task's, 0 where "
+                        "docs/PLANNER.md gives none)")
+    p.add_argument("--executor", default=None, choices=EXECUTORS,
+                   help="how the MPC loop acts between replans: policy (the one-step "
+                        "policy towards the next waypoint, the paper's) or plan (the "
+                        "plan's own actions, open loop); default: the task's")
+    p.add_argument("--n-replan", type=count, default=None,
+                   help="MPC steps between replans (default: the task's, appendix "
+                        "A.1.2 unless docs/PLANNER.md says otherwise)")
+    p.add_argument("--feedback", default=None, choices=["on", "off"],
+                   help="the MPC loop's execution feedback: a step that fell far short "
+                        "of the model's prediction blocks that transition for the rest "
+                        "of the episode (default: on for BlockParam, BlockParam8 and "
+                        "PlanarArm, off elsewhere)")
+    p.add_argument("--shortcut", type=_positive_int, default=None,
+                   help="the executor steers to the furthest of the next N waypoints "
+                        "that is one executable step away (default 4; 1: every waypoint "
+                        "in turn, as the paper's loop)")
+    for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
+                       ("elite", "elite size")):
+        p.add_argument(f"--cem-{name}", type=count, default=None,
+                       help=f"CEM {what} (default: appendix Table 7)")
 
-    names = sorted(set(PLANNER_ALIASES) - {"kpiece1"})
+
+def add_parsers(sub) -> None:
+    names = sorted(set(PLANNER_ALIASES) - {"kpiece"})
     p = sub.add_parser("plan", help="one MPC episode, with a picture and a GIF")
-    common(p)
+    add_settings_flags(p)
     p.add_argument("--planner", default="elast", help=f"one of {names}")
     p.add_argument("--out", required=True)
     p.add_argument("--case", type=non_negative, default=None,
@@ -706,7 +799,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("evaluate", help="success rate over many test cases")
-    common(e)
+    add_settings_flags(e)
     e.add_argument("--planner", default="elast", help=f"one of {names}")
     e.add_argument("--cases", type=count, default=100)
     e.add_argument("--first-case", type=non_negative, default=0,
@@ -719,8 +812,8 @@ def add_parsers(sub) -> None:
     e.set_defaults(func=cmd_evaluate)
 
     b = sub.add_parser("benchmark", help="one query through ompl.tools.Benchmark")
-    common(b)
-    b.add_argument("--planners", default="elast,rrt,est,kpiece")
+    add_settings_flags(b)
+    b.add_argument("--planners", default="elast,rrt,est,kpiece1")
     b.add_argument("--runs", type=count, default=10)
     b.add_argument("--out", required=True)
     b.set_defaults(func=cmd_benchmark)

@@ -4,6 +4,7 @@ Quick start (the shipped analytic fake model: a point mass with a wall)::
 
     import numpy as np
     from elast_ompl import ElastCfg, plan, plan_with, build_problem, run_episode, MPCCfg
+    from elast_ompl import quiet_ompl
     from elast_ompl.testing import FakeLatentModel, PointMassEnv
 
     model = FakeLatentModel()                          # any LatentModel (protocols.py)
@@ -13,9 +14,13 @@ Quick start (the shipped analytic fake model: a point mass with a wall)::
     print(result.summary())          # elast: exact, 21 states, cost 2.481, ...
     result.latents, result.actions, result.edge_kinds             # (L, D), (L-1, A), (L-1,)
 
-    # the same query through OMPL, beside the stock planners (same goal, same rejection)
+    # the same query through OMPL, beside the stock planners (same goal, same rejection);
+    # OMPL logs from "debug" until a program says otherwise, and the stock planners draw
+    # from OMPL's process-wide generator: reseed_ompl seeds it from the cfg's seed
+    quiet_ompl("warn")
     for name in ("elast", "rrt", "est", "kpiece1"):
-        print(plan_with(name, model, z_start, z_goal, ElastCfg(n_iter=5000)).summary())
+        res = plan_with(name, model, z_start, z_goal, ElastCfg(n_iter=5000), reseed_ompl=True)
+        print(res.summary())
 
     with build_problem(model, z_start, z_goal, ElastCfg(), planner="elast") as prob:
         prob.ss                      # the oc.SimpleSetup, e.g. for ompl.tools.Benchmark
@@ -51,6 +56,7 @@ _EXPORTS = {
     "LatentProblem": "elast_ompl.problem", "build_problem": "elast_ompl.problem",
     "make_planner": "elast_ompl.problem", "plan_with": "elast_ompl.problem",
     "PLANNER_NAMES": "elast_ompl.problem", "quiet_ompl": "elast_ompl.problem",
+    "seed_ompl": "elast_ompl.problem",
     "MPCCfg": "elast_ompl.mpc", "EpisodeResult": "elast_ompl.mpc",
     "run_episode": "elast_ompl.mpc",
 }
@@ -89,5 +95,6 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         make_planner,
         plan_with,
         quiet_ompl,
+        seed_ompl,
     )
     from elast_ompl.protocols import Calibration, LatentModel, calibrate

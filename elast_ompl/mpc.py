@@ -53,7 +53,9 @@ class MPCCfg:
             Button, Drawer; 3 for Hammer; 25 otherwise). Too large: model errors
             accumulate along a stale plan. Too small: planning time dominates, and a
             plan's global route is thrown away before it pays off.
-        n_max: environment steps before the episode fails (appendix Table 6).
+        n_max: environment steps before the episode fails; None: the environment's own step
+            limit (``step_limit``: appendix Table 6 for the paper's environments, which
+            ``envs.STEP_LIMITS`` holds), what ``for_env`` sets.
         planner: ElastCfg of every query (its n_iter, times its mean control duration, is
             also the stock planners' propagation budget when ``time_limit`` is None).
         time_limit: seconds per planning query, the same for every planner; None plans to
@@ -91,10 +93,16 @@ class MPCCfg:
             observed steps the plan's actions still do what the model predicted
             (docs/PLANNER.md, "Held expansions, step cost, and executing the plan's
             actions").
+        reseed_ompl: before each query of a stock planner (RRT, EST, KPIECE1), seed OMPL's
+            process-wide seed generator from that query's seed (``planner.seed`` + the
+            replan index; ``plan_with(..., reseed_ompl=True)``), so an episode with a stock
+            planner is the same on every run, whatever ran before it in the process (what
+            `elast` does). False leaves OMPL's generator as it is. ELAST and the baselines
+            do not draw from it.
     """
 
     n_replan: int = 25
-    n_max: int = 100
+    n_max: int | None = 100
     planner: ElastCfg = field(default_factory=ElastCfg)
     time_limit: float | None = None
     lookahead: int = 3
@@ -105,11 +113,13 @@ class MPCCfg:
     keep_observations: bool = True
     feedback: FeedbackCfg | None = None
     executor: str = "policy"
+    reseed_ompl: bool = True
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
-        if min(self.n_replan, self.n_max, self.lookahead, self.stall_steps, self.shortcut) < 1:
+        n_max = 1 if self.n_max is None else self.n_max
+        if min(self.n_replan, n_max, self.lookahead, self.stall_steps, self.shortcut) < 1:
             raise ValueError("n_replan, n_max, lookahead, stall_steps and shortcut must be >= 1")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError("time_limit must be positive or None")
@@ -117,16 +127,33 @@ class MPCCfg:
     def replace(self, **changes) -> MPCCfg:
         return dataclasses.replace(self, **changes)
 
+    def step_limit(self, env) -> int:
+        """The steps an episode in ``env`` may take: ``n_max``, or where it is None the
+        environment's own limit (gymnasium's ``env.spec.max_episode_steps``, else
+        ``env.unwrapped.max_steps``). The planner package does not import the environments,
+        so their limits (appendix Table 6) are read from the environment itself."""
+        if self.n_max is not None:
+            return int(self.n_max)
+        limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+        if limit is None:
+            limit = getattr(getattr(env, "unwrapped", env), "max_steps", None)
+        if limit is None:
+            raise ValueError("MPCCfg.n_max is None and the environment states no step limit "
+                             "(env.spec.max_episode_steps or env.unwrapped.max_steps); set "
+                             "n_max")
+        return int(limit)
+
     @classmethod
     def for_env(cls, env: str, **overrides) -> MPCCfg:
         """Defaults for a short environment name (``PLANNER_DEFAULTS``): the appendix's
-        n_iter, n_replan, n_max, the planner settings of ``ElastCfg.for_env``, the executor,
-        and execution feedback where ``env_defaults`` turns it on."""
+        n_iter, n_replan, the planner settings of ``ElastCfg.for_env``, the executor, and
+        execution feedback where ``env_defaults`` turns it on; n_max None, the environment's
+        own step limit (``step_limit``)."""
         d = env_defaults(env)
         planner = overrides.pop("planner", ElastCfg.for_env(env))
         overrides.setdefault("feedback", FeedbackCfg() if d.feedback else None)
         overrides.setdefault("executor", d.executor)
-        return cls(**{"n_replan": d.n_replan, "n_max": d.n_max, "planner": planner,
+        return cls(**{"n_replan": d.n_replan, "n_max": None, "planner": planner,
                       **overrides})
 
 
@@ -271,10 +298,11 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
                         planner=planner.lower())
     traj = Trajectory(model, obs, cfg.keep_observations)
     follower = PathFollower(cfg, model, checker, tol)
+    n_max = cfg.step_limit(env)
     end_reason = "success" if res.success else ""
     blocked_now = False  # the last step was recorded as blocked: replan
     while not end_reason:
-        if res.steps >= cfg.n_max:
+        if res.steps >= n_max:
             end_reason = "n_max"
             break
         z_now = traj.latents[-1]
@@ -403,7 +431,8 @@ def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg
           planner: str, k: int, res: EpisodeResult) -> PlanResult:
     pcfg = cfg.planner.replace(seed=cfg.planner.seed + k)
     t0 = time.perf_counter()
-    plan = plan_with(planner, model, z_now, z_goal, pcfg, time_limit=cfg.time_limit)
+    plan = plan_with(planner, model, z_now, z_goal, pcfg, time_limit=cfg.time_limit,
+                     reseed_ompl=cfg.reseed_ompl)
     if plan.time_s == 0.0:
         plan = dataclasses.replace(plan, time_s=time.perf_counter() - t0)
     if plan.trivial:

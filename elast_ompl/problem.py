@@ -16,6 +16,13 @@ Every planner, ELAST or stock, solves that same problem. ``make_planner(name, ..
 cfg)`` runs one query with any of them and returns a ``PlanResult``, under the same time
 limit or the same iteration budget (model propagations) for all.
 
+OMPL's process-wide settings are left alone unless asked for: its console log level
+(``quiet_ompl``, or ``plan_with(..., quiet=True)``) and its global seed generator, from
+which the stock planners draw (``seed_ompl``, or ``reseed_ompl=True`` of ``plan_with``,
+``build_problem`` and ``LatentProblem.set_planner``: then the same ``cfg.seed`` gives the
+same stock plan under an iteration budget). ELAST draws from its own generator
+(``cfg.seed``) and needs neither.
+
 OMPL objects alive at interpreter exit make nanobind print pages of "leaked instance"
 warnings. ``LatentProblem`` is a context manager; ``close()`` drops every OMPL reference
 it holds, and problems still open at exit are closed by an ``atexit`` hook. Results
@@ -39,13 +46,19 @@ from ompl import util as ou
 
 from elast_ompl.goals import make_goal
 from elast_ompl.planner.actions import ProposalControls
-from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.cfg import ElastCfg, resolve_goal_radius
 from elast_ompl.planner.elast import ELAST
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.search import SAME_STATE_ATOL, as_latent
 from elast_ompl.propagator import LatentPropagator
 from elast_ompl.protocols import Calibration, LatentModel
-from elast_ompl.spaces import make_control_space, make_state_space, new_state, path_to_arrays
+from elast_ompl.spaces import (
+    make_control_space,
+    make_state_space,
+    new_state,
+    path_to_arrays,
+    set_model_steps,
+)
 from elast_ompl.validity import bounds_checker
 
 __all__ = [
@@ -56,6 +69,7 @@ __all__ = [
     "stock_budget",
     "plan_with",
     "quiet_ompl",
+    "seed_ompl",
 ]
 
 log = logging.getLogger(__name__)
@@ -70,7 +84,8 @@ _open_problems: weakref.WeakSet[LatentProblem] = weakref.WeakSet()
 
 
 def quiet_ompl(level: str = "warn") -> None:
-    """Set OMPL's console log level ("debug", "info", "warn", "error", "none")."""
+    """Set OMPL's console log level ("debug", "info", "warn", "error", "none"): a
+    process-wide OMPL setting, for a program's entry point (OMPL starts at "debug")."""
     levels = {"debug": ou.LOG_DEBUG, "info": ou.LOG_INFO, "warn": ou.LOG_WARN,
               "error": ou.LOG_ERROR, "none": ou.LOG_NONE}
     ou.setLogLevel(levels[level])
@@ -78,7 +93,8 @@ def quiet_ompl(level: str = "warn") -> None:
 
 def seed_ompl(seed: int) -> None:
     """Seed OMPL's global seed generator, from which every OMPL random generator created
-    afterwards (a stock planner's, its samplers') takes its seed.
+    afterwards (a stock planner's, its samplers') takes its seed: a process-wide OMPL
+    setting.
 
     OMPL rejects 0, so ``seed`` maps to ``seed mod (2**32 - 1) + 1``. OMPL prints an error
     when seeded after its first generator exists (it still reseeds, and the generators
@@ -136,8 +152,7 @@ class LatentProblem:
         self.dim, self.action_dim = int(model.latent_dim), int(model.action_dim)
         self.z_start = as_latent("z_start", z_start, self.dim)
         self.z_goal = as_latent("z_goal", z_goal, self.dim)
-        self.goal_radius = (float(cfg.goal_radius) if cfg.goal_radius is not None
-                            else cfg.r_neigh_scale * float(cal.d_avg))
+        self.goal_radius = resolve_goal_radius(cfg.goal_radius, cal.d_avg, cfg.r_neigh_scale)
         self._step_pen = float(cfg.step_cost) * float(cal.d_avg)
         self.space = make_state_space(cal, self.dim)
         # with a learned action sampler every planner's controls are the proposal's noise
@@ -150,9 +165,8 @@ class LatentProblem:
             self.cspace = make_control_space(self.space, np.zeros(n), np.ones(n))
         self.ss = oc.SimpleSetup(self.cspace)
         self.si = self.ss.getSpaceInformation()
-        self.si.setPropagationStepSize(1.0)
         # a control is held for min..max model steps, as ELAST's expansions are
-        self.si.setMinMaxControlDuration(int(cfg.min_duration), int(cfg.max_duration))
+        set_model_steps(self.si, cfg.min_duration, cfg.max_duration)
         self.propagator = LatentPropagator(model, cfg, self.controls)
         self.ss.setStatePropagator(self.propagator)
         self.ss.setStateValidityChecker(bounds_checker(self.space))
@@ -186,15 +200,21 @@ class LatentProblem:
         _open_problems.discard(self)
 
     # --- planning -----------------------------------------------------------------------
-    def set_planner(self, planner: str | ob.Planner) -> ob.Planner:
-        """Use a planner by name (``PLANNER_NAMES``) or a ready ``ob.Planner``."""
+    def set_planner(self, planner: str | ob.Planner, *, reseed_ompl: bool = False
+                    ) -> ob.Planner:
+        """Use a planner by name (``PLANNER_NAMES``) or a ready ``ob.Planner``.
+
+        Args:
+            reseed_ompl: before a stock planner is made by name, seed OMPL's process-wide
+                seed generator from ``cfg.seed`` (``seed_ompl``). The planner draws its
+                generators (its own, its samplers' at setup) from it, so the same seed then
+                gives the same plan under an iteration budget. False leaves OMPL's
+                generator as it is.
+        """
         self._check_open()
         if isinstance(planner, str):
             self.planner_name = planner.lower()
-            if self.planner_name != "elast":
-                # a stock planner draws its generators (its own, its samplers' at setup)
-                # from OMPL's global seed: the same cfg.seed gives the same plan under an
-                # iteration budget
+            if reseed_ompl and self.planner_name != "elast":
                 seed_ompl(self.cfg.seed)
             planner = make_planner(planner, self.si, self.model, self.cfg,
                                    builtin_checker=self.builtin_checker)
@@ -272,10 +292,7 @@ class LatentProblem:
         exact = bool(self.ss.haveExactSolutionPath())
         gdist = float(np.linalg.norm(latents[-1] - self.z_goal))
         seg = np.linalg.norm(np.diff(latents, axis=0), axis=1)
-        replay = np.zeros(len(actions), np.float32)
-        if len(actions):
-            mean, _ = self.propagator.checker.predict(latents[:-1], actions)
-            replay = np.linalg.norm(mean - latents[1:], axis=1).astype(np.float32)
+        replay = self.propagator.checker.replay_error(latents, actions)
         msg = "" if exact else f"goal not reached: the path ends {gdist:.4g} from z_goal"
         return PlanResult(
             status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE, latents=latents,
@@ -307,17 +324,20 @@ def stock_budget(cfg: ElastCfg) -> int:
 
 
 def build_problem(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
-                  cfg: ElastCfg | None = None, planner: str | None = None) -> LatentProblem:
-    """Build the latent ``oc.SimpleSetup`` for one query (see ``LatentProblem``)."""
+                  cfg: ElastCfg | None = None, planner: str | None = None, *,
+                  reseed_ompl: bool = False) -> LatentProblem:
+    """Build the latent ``oc.SimpleSetup`` for one query (see ``LatentProblem``), with
+    ``planner`` set (``LatentProblem.set_planner``, which ``reseed_ompl`` goes to)."""
     prob = LatentProblem(model, z_start, z_goal, cfg)
     if planner is not None:
-        prob.set_planner(planner)
+        prob.set_planner(planner, reseed_ompl=reseed_ompl)
     return prob
 
 
 def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
               cfg: ElastCfg | None = None, time_limit: float | None = None,
-              iteration_budget: int | None = None, quiet: bool = True) -> PlanResult:
+              iteration_budget: int | None = None, quiet: bool = False,
+              reseed_ompl: bool = False) -> PlanResult:
     """Plan one query with any planner in ``PLANNER_NAMES`` on the same problem.
 
     Fair comparison: every planner sees the same start, goal radius, propagator and
@@ -327,7 +347,11 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
     ``cfg.n_iter`` with one-step expansions), ELAST ``cfg.n_iter`` candidate expansions.
 
     Args:
-        quiet: lower OMPL's console output to warnings (a global OMPL setting).
+        quiet: first lower OMPL's console output to warnings (``quiet_ompl("warn")``, a
+            process-wide OMPL setting; False leaves it as it is).
+        reseed_ompl: seed OMPL's process-wide seed generator from ``cfg.seed`` before a
+            stock planner is made (``LatentProblem.set_planner``): the same seed then gives
+            the same stock plan under an iteration budget. ELAST needs no such step.
     """
     cfg = cfg if cfg is not None else ElastCfg()
     if quiet:
@@ -336,13 +360,10 @@ def plan_with(planner: str, model: LatentModel, z_start: np.ndarray, z_goal: np.
     z_goal = as_latent("z_goal", z_goal, int(model.latent_dim))
     if planner.lower() != "elast" and np.linalg.norm(z_goal - z_start) <= SAME_STATE_ATOL:
         # OMPL's stock planners would still expand; the answer is known
-        return PlanResult(status=PlanStatus.EXACT, latents=z_start[None].copy(),
-                          actions=np.zeros((0, int(model.action_dim)), np.float32),
-                          edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=0.0,
-                          n_nodes=1, n_iter_done=0, planner=planner.lower(), trivial=True,
-                          message="start equals goal: trivial plan with no actions")
+        return PlanResult.trivial_plan(z_start, model.action_dim, planner.lower())
     z_inside, notes = _into_bounds(model, z_start, z_goal, cfg)
-    with build_problem(model, z_inside, z_goal, cfg, planner=planner) as prob:
+    with build_problem(model, z_inside, z_goal, cfg, planner=planner,
+                       reseed_ompl=reseed_ompl) as prob:
         res = prob.solve(time_limit=time_limit, iteration_budget=iteration_budget)
     if notes:
         msg = "; ".join(notes + ([res.message] if res.message else []))

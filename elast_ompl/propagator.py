@@ -8,14 +8,12 @@ outside the latent bounds) is written as a state outside the bounds; the validit
 respects exactly the rejection ELAST applies (docs/SPEED.md "Prototype measurements":
 tested on a 2-D wall).
 
-Cost of one call (docs/SPEED.md, ``benchmarks/plan_speed.py``; shipped BlockS model, one
-thread, 2-core machine): about 49-53 us through ``si.propagate``, of which the model's own
-B = 1 calls take about 38 us (``predict`` 17 us, then ``log_density`` 21 us when the
-successor is in bounds and passes the variance test) and this class about 11 us (reading
+A call is the model's two B = 1 calls (``predict``, then ``log_density`` only when the
+successor is in bounds and passes the variance test) plus this class's own work (reading
 the state and the control, the ensemble mean, the bounds and variance tests, writing the
-result). RRT / EST / KPIECE1 then make about 11-17k / 18-19k / 18-20k propagations a
-second, one per model step, against about 115k candidate expansions a second for ELAST's
-batched loop (5000 iterations) on the same model.
+result), so the stock planners' time is the model's single-state calls. What a call costs
+and how many propagations a second each stock planner makes, against ELAST's batched
+loop: docs/SPEED.md, "The stock planners' propagator" (``benchmarks/plan_speed.py``).
 """
 
 from __future__ import annotations
@@ -114,7 +112,7 @@ class LatentPropagator:
         else:  # the control is proposal noise: its action given this state
             a[0] = self.controls.actions(z, np.array([[control[j] for j in
                                                         range(self._n_controls)]]))[0]
-        steps = round(duration)
+        steps = round(duration)  # in model steps: the step size is 1 (PROPAGATION_STEP_SIZE)
         if steps > 1:
             self._multi_step(z, a, steps, result)
             return

@@ -27,6 +27,7 @@ from ompl import control as oc
 from elast_ompl.protocols import Calibration
 
 __all__ = [
+    "PROPAGATION_STEP_SIZE",
     "arrays_to_path",
     "make_control_space",
     "make_space_information",
@@ -34,8 +35,13 @@ __all__ = [
     "new_state",
     "path_to_arrays",
     "read_state",
+    "set_model_steps",
     "write_state",
 ]
+
+#: OMPL's propagation step size of the latent problem: one control step is one model step,
+#: so a control's duration (in steps times this) counts model steps (``LatentPropagator``)
+PROPAGATION_STEP_SIZE = 1.0
 
 
 def _bounds(low: np.ndarray, high: np.ndarray) -> ob.RealVectorBounds:
@@ -68,12 +74,19 @@ def make_control_space(space: ob.StateSpace, low: np.ndarray, high: np.ndarray
     return cspace
 
 
+def set_model_steps(si: oc.SpaceInformation, min_duration: int = 1, max_duration: int = 1
+                    ) -> None:
+    """One control step = one model step (``PROPAGATION_STEP_SIZE``), a control held for
+    ``min_duration`` to ``max_duration`` of them (ELAST's held expansions)."""
+    si.setPropagationStepSize(PROPAGATION_STEP_SIZE)
+    si.setMinMaxControlDuration(int(min_duration), int(max_duration))
+
+
 def make_space_information(space: ob.StateSpace, cspace: oc.ControlSpace
                            ) -> oc.SpaceInformation:
     """One control = one model step: propagation step 1, control duration exactly 1."""
     si = oc.SpaceInformation(space, cspace)
-    si.setPropagationStepSize(1.0)
-    si.setMinMaxControlDuration(1, 1)
+    set_model_steps(si)
     return si
 
 

@@ -419,9 +419,9 @@ class RandomMLPModel:
 
     Three dynamics members 18 -> 64 -> 64 -> 64 -> 16 (LeakyReLU, residual: z' = z + f),
     a density MLP 32 -> 64 -> 64 -> 64 -> 1 and a policy 32 -> 64 -> 64 -> 64 -> 2, all in
-    float32 numpy like the trained model's hot calls (docs/SPEED.md "Prototype
-    measurements": about 53 us for one sample, 2 us a sample in batches of 64). Calibrated
-    on its own random transitions.
+    float32 numpy like the trained model's hot calls (what they cost one sample at a time
+    and batched: docs/SPEED.md, "Prototype measurements"). Calibrated on its own random
+    transitions.
     ``encode`` is a fixed random projection of the image.
     """
 
@@ -574,61 +574,95 @@ def check_latent_model(model, n: int = 16, context_image: np.ndarray | None = No
     Raises:
         AssertionError listing every failed check.
     """
-    failures: list[str] = []
-    res = ModelCheckResult()
-
-    def check(cond: bool, what: str) -> bool:
-        (res.checks if cond else failures).append(what)
-        return cond
-
-    def finish() -> ModelCheckResult:
-        if failures:
-            raise AssertionError("the model does not satisfy the LatentModel protocol:\n  - "
-                                 + "\n  - ".join(failures))
-        return res
-
+    ck = _Checks()
     try:
         model = model.bind_context(context_image)
     except Exception as e:  # noqa: BLE001 - reported, not hidden
-        check(False, f"bind_context({'None' if context_image is None else 'image'}) raised "
-                     f"{type(e).__name__}: {e}")
-        return finish()
+        ck.check(False, f"bind_context({'None' if context_image is None else 'image'}) raised "
+                        f"{type(e).__name__}: {e}")
+        return ck.finish()
+    if not _check_attributes(model, ck):
+        return ck.finish()
+    cal = _check_calibration(model, ck)
+    if cal is None or ck.failures:
+        return ck.finish()
+    rng = np.random.default_rng(seed)
+    sizes = sorted({1, 3, int(n)})
+    z, act = _check_calls(model, ck, cal, sizes, rng)
+    if not ck.failures:
+        ck.res.us_per_sample.update(_time_calls(model, z, act))
+    return ck.finish()
+
+
+class _Checks:
+    """The checks ``check_latent_model`` passed and those it failed."""
+
+    def __init__(self):
+        self.res = ModelCheckResult()
+        self.failures: list[str] = []
+
+    def check(self, cond: bool, what: str) -> bool:
+        (self.res.checks if cond else self.failures).append(what)
+        return cond
+
+    def finish(self) -> ModelCheckResult:
+        if self.failures:
+            raise AssertionError("the model does not satisfy the LatentModel protocol:\n  - "
+                                 + "\n  - ".join(self.failures))
+        return self.res
+
+
+def _check_attributes(model, ck: _Checks) -> bool:
+    """The sizes and the action box; False when a size is missing (nothing else can be
+    checked then)."""
     for name in ("latent_dim", "action_dim", "n_members"):
         v = getattr(model, name, None)
-        check(isinstance(v, (int, np.integer)) and v > 0, f"{name} is a positive int (got {v!r})")
-    if failures:
-        return finish()
-    d, a_dim, m = int(model.latent_dim), int(model.action_dim), int(model.n_members)
+        ck.check(isinstance(v, (int, np.integer)) and v > 0,
+                 f"{name} is a positive int (got {v!r})")
+    if ck.failures:
+        return False
+    a_dim = int(model.action_dim)
     lo, hi = getattr(model, "action_low", None), getattr(model, "action_high", None)
     ok = (isinstance(lo, np.ndarray) and isinstance(hi, np.ndarray) and lo.shape == (a_dim,)
           and hi.shape == (a_dim,) and lo.dtype == np.float32 and hi.dtype == np.float32)
-    if check(ok, f"action_low/action_high are ({a_dim},) float32 arrays"):
-        check(bool(np.all(lo < hi)), "action_low < action_high")
+    if ck.check(ok, f"action_low/action_high are ({a_dim},) float32 arrays"):
+        ck.check(bool(np.all(lo < hi)), "action_low < action_high")
+    return True
+
+
+def _check_calibration(model, ck: _Checks) -> Calibration | None:
+    """The calibration record (None when it is none)."""
+    d = int(model.latent_dim)
     try:
         cal = Calibration.from_any(model.calibration)
     except Exception as e:  # noqa: BLE001
-        check(False, f"calibration is a calibration record ({type(e).__name__}: {e})")
-        return finish()
-    check(np.isfinite(cal.d_avg) and cal.d_avg > 0, f"calibration.d_avg > 0 (got {cal.d_avg})")
+        ck.check(False, f"calibration is a calibration record ({type(e).__name__}: {e})")
+        return None
+    ck.check(np.isfinite(cal.d_avg) and cal.d_avg > 0, f"calibration.d_avg > 0 (got {cal.d_avg})")
     zl, zh = np.asarray(cal.z_low), np.asarray(cal.z_high)
-    if check(zl.shape == (d,) and zh.shape == (d,), f"z_low and z_high have shape ({d},)"):
-        check(bool(np.all(zl < zh)), "z_low < z_high in every dimension")
+    if ck.check(zl.shape == (d,) and zh.shape == (d,), f"z_low and z_high have shape ({d},)"):
+        ck.check(bool(np.all(zl < zh)), "z_low < z_high in every dimension")
     for t in (1, 2, 3, 5):
         v = cal.log_density_thresholds.get(t)
-        check(v is not None and np.isfinite(v), f"log-density threshold for tau_t={t}")
+        ck.check(v is not None and np.isfinite(v), f"log-density threshold for tau_t={t}")
     for t in (95, 98, 99):
         v = cal.variance_thresholds.get(t)
-        check(v is not None and np.isfinite(v) and v >= 0, f"variance threshold for tau_e={t}")
-    if failures:
-        return finish()
+        ck.check(v is not None and np.isfinite(v) and v >= 0,
+                 f"variance threshold for tau_e={t}")
+    return cal
 
-    rng = np.random.default_rng(seed)
-    sizes = sorted({1, 3, int(n)})
+
+def _check_calls(model, ck: _Checks, cal: Calibration, sizes: list[int],
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Every call at every batch size: shape, dtype, finite, deterministic, and the same
+    first row at batch 1 as in the largest batch. Returns the random latents and actions
+    the calls were made on."""
+    d, a_dim, m = int(model.latent_dim), int(model.action_dim), int(model.n_members)
     bmax = sizes[-1]
     img = rng.integers(0, 256, (bmax,) + IMAGE_SHAPE, dtype=np.uint8)
-    z = rng.uniform(zl, zh, (bmax, d)).astype(np.float32)
+    z = rng.uniform(np.asarray(cal.z_low), np.asarray(cal.z_high), (bmax, d)).astype(np.float32)
     z2 = (z + rng.normal(0, cal.d_avg, (bmax, d))).astype(np.float32)
-    act = rng.uniform(lo, hi, (bmax, a_dim)).astype(np.float32)
+    act = rng.uniform(model.action_low, model.action_high, (bmax, a_dim)).astype(np.float32)
     calls = {
         "encode": (lambda b: model.encode(img[:b]), lambda b: (b, d)),
         "predict": (lambda b: model.predict(z[:b], act[:b]), lambda b: (m, b, d)),
@@ -636,36 +670,47 @@ def check_latent_model(model, n: int = 16, context_image: np.ndarray | None = No
         "propose_action": (lambda b: model.propose_action(z[:b], z2[:b]), lambda b: (b, a_dim)),
     }
     for name, (call, shape) in calls.items():
-        full = None
-        for b in sizes:
-            try:
-                out, again = call(b), call(b)
-            except Exception as e:  # noqa: BLE001
-                check(False, f"{name} with batch {b} raised {type(e).__name__}: {e}")
-                break
-            out, again = np.asarray(out), np.asarray(again)
-            if not check(out.shape == shape(b) and out.dtype == np.float32,
-                         f"{name}(batch {b}) -> {shape(b)} float32 (got {out.shape} {out.dtype})"):
-                break
-            if not check(bool(np.isfinite(out).all()), f"{name}(batch {b}) is finite (no NaN/inf)"):
-                break
-            check(np.array_equal(out, again), f"{name}(batch {b}) is deterministic")
-            if b == bmax:
-                full = out
-        if full is not None and not failures:
-            rows = [call(1)]
-            first = np.asarray(rows[0])
+        full = _check_call(ck, name, call, shape, sizes)
+        if full is not None and not ck.failures:
+            first = np.asarray(call(1))
             ref = full[:, :1] if name == "predict" else full[:1]
-            check(np.allclose(first, ref, rtol=1e-4, atol=1e-4),
-                  f"{name} gives the same row for batch 1 and batch {bmax}")
-    if not failures:
-        for b in (1, 64):
-            zb = np.repeat(z[:1], b, 0)
-            ab = np.repeat(act[:1], b, 0)
-            t0 = time.perf_counter()
-            reps = 20
-            for _ in range(reps):
-                model.predict(zb, ab)
-                model.log_density(zb, zb)
-            res.us_per_sample[b] = (time.perf_counter() - t0) / reps / b * 1e6
-    return finish()
+            ck.check(np.allclose(first, ref, rtol=1e-4, atol=1e-4),
+                     f"{name} gives the same row for batch 1 and batch {bmax}")
+    return z, act
+
+
+def _check_call(ck: _Checks, name: str, call, shape, sizes: list[int]) -> np.ndarray | None:
+    """One call at every batch size; its output at the largest (None if a check failed
+    before it)."""
+    full = None
+    for b in sizes:
+        try:
+            out, again = call(b), call(b)
+        except Exception as e:  # noqa: BLE001
+            ck.check(False, f"{name} with batch {b} raised {type(e).__name__}: {e}")
+            break
+        out, again = np.asarray(out), np.asarray(again)
+        if not ck.check(out.shape == shape(b) and out.dtype == np.float32,
+                        f"{name}(batch {b}) -> {shape(b)} float32 (got {out.shape} {out.dtype})"):
+            break
+        if not ck.check(bool(np.isfinite(out).all()),
+                        f"{name}(batch {b}) is finite (no NaN/inf)"):
+            break
+        ck.check(np.array_equal(out, again), f"{name}(batch {b}) is deterministic")
+        if b == sizes[-1]:
+            full = out
+    return full
+
+
+def _time_calls(model, z: np.ndarray, act: np.ndarray, reps: int = 20) -> dict[int, float]:
+    """predict + log_density microseconds per sample at batch sizes 1 and 64."""
+    out = {}
+    for b in (1, 64):
+        zb = np.repeat(z[:1], b, 0)
+        ab = np.repeat(act[:1], b, 0)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            model.predict(zb, ab)
+            model.log_density(zb, zb)
+        out[b] = (time.perf_counter() - t0) / reps / b * 1e6
+    return out

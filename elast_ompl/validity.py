@@ -22,7 +22,8 @@ __all__ = ["bounds_checker", "OmplValidity"]
 
 
 def bounds_checker(space: ob.StateSpace) -> Callable[[ob.State], bool]:
-    """``space.satisfiesBounds`` (about 1 us a call from C++, measured)."""
+    """``space.satisfiesBounds``, called from C++ with no Python in between (its cost:
+    docs/SPEED.md, "The stock planners' propagator")."""
     return space.satisfiesBounds
 
 
@@ -32,8 +33,9 @@ class OmplValidity:
     checks z' and, through the motion validator, the states between at the space's
     validity-checking resolution).
 
-    One C++ call (and the user's Python checker inside it) per transition, about 30-60 us
-    each: used only when the user set a checker of their own (``ELAST`` decides).
+    One C++ call (and the user's Python checker inside it) per transition, far costlier
+    than ELAST's batched checks (docs/SPEED.md): used only when the user set a checker of
+    their own (``ELAST`` decides).
     """
 
     def __init__(self, si):

@@ -57,8 +57,8 @@ import gymnasium as gym
 # ``resolve_env_id``) needs neither pybullet nor mujoco; ``envs.make`` imports the one asked.
 _LAZY = {"PlanarArmCfg": "envs.arm", "PlanarArmEnv": "envs.arm", "BlockAsymEnv": "envs.block",
          "BlockCfg": "envs.block", "BlockEnv": "envs.block", "BlockParam8Env": "envs.block",
-         "BlockParamEnv": "envs.block", "BlockSEnv": "envs.block", "Task": "envs.block",
-         "ReachCfg": "envs.reach", "ReachEnv": "envs.reach"}
+         "BlockParamEnv": "envs.block", "BlockSEnv": "envs.block", "Task": "envs.base",
+         "PlanarSceneEnv": "envs.planar", "ReachCfg": "envs.reach", "ReachEnv": "envs.reach"}
 
 
 def __getattr__(name: str):
@@ -102,8 +102,9 @@ ENTRY_POINTS: dict[str, str] = {
     "Hammer": "envs.metaworld_tasks:HammerEnv", "Cable": "envs.cable:CableEnv",
     "CableParam": "envs.cable:CableParamEnv",
 }
-#: appendix Table 6: steps before an episode is truncated (each class's
-#: ``default_max_steps``; tests/envs checks they agree)
+#: appendix Table 6: steps before an episode is truncated, the one place they are written:
+#: gymnasium's ``max_episode_steps`` and every class's ``default_max_steps``
+#: (``envs.base.TableStepLimit``) read them here
 STEP_LIMITS: dict[str, int] = {
     "BlockS": 100, "BlockAsym": 100, "BlockParam": 50, "BlockParam8": 100, "PlanarArm": 75,
     "Reach": 150, "Button": 75, "Drawer": 75, "Hammer": 75, "Cable": 50, "CableParam": 50,
@@ -188,6 +189,7 @@ __all__ = [
     "Dataset",
     "PlanarArmCfg",
     "PlanarArmEnv",
+    "PlanarSceneEnv",
     "ReachCfg",
     "ReachEnv",
     "Task",

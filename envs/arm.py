@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 import pybullet as p
 
-from envs.block import BACKGROUND_RGB, LABEL_OBSTACLE, OBSTACLE_RGB, BlockEnv, Scene
 from envs.geometry import (
     ConfigGrid,
     capsule_coverage,
@@ -36,8 +35,9 @@ from envs.geometry import (
     rasterise_discs,
     segment_distances,
 )
+from envs.planar import CONTROLLED_RGB, LABEL_OBSTACLE, OBSTACLE_RGB, PlanarSceneEnv, Scene
 
-LINK1_RGB = (220, 40, 40)
+LINK1_RGB = CONTROLLED_RGB
 LINK2_RGB = (245, 150, 30)
 LABEL_LINK1, LABEL_LINK2 = 2, 3
 
@@ -82,7 +82,8 @@ class PlanarArmCfg:
     """Success when both |q_i - goal_i| <= goal_tol (rad): 2/3 of a max step, the tip
     within about 0.18 units (2.9 px) of the goal's."""
     max_steps: int | None = None
-    """Truncation limit; None takes Table 6's 75."""
+    """Truncation limit; None takes the environment's appendix Table 6 limit
+    (``envs.STEP_LIMITS``)."""
     image_size: int = 64
     """Observation height and width in pixels."""
     grid_cells: int = 128
@@ -129,10 +130,10 @@ def arm_clearance(q: np.ndarray, discs: np.ndarray, lengths: tuple[float, float]
     return gap
 
 
-class PlanarArmEnv(BlockEnv):
+class PlanarArmEnv(PlanarSceneEnv):
     """PlanarArm: the 2-DOF arm among 3 disc obstacles (the context), observed top-down.
 
-    Positions in the ``BlockEnv`` API are joint configurations here: ``Task.start`` and
+    Positions in the ``PlanarSceneEnv`` API are joint configurations here: ``Task.start`` and
     ``Task.goal`` are (q1, q2), ``sample_free_positions`` draws collision-free
     configurations, ``geodesic_distance`` is the shortest collision-free joint-space path
     (radians, Euclidean in (q1, q2)) on the ``grid_cells`` grid, and ``render_state(q)``
@@ -143,7 +144,6 @@ class PlanarArmEnv(BlockEnv):
     """
 
     name = "PlanarArm"
-    default_max_steps = 75
     difficulties = ("easy", "hard")
     cfg_class = PlanarArmCfg
     position_names = ("q1", "q2")
@@ -201,13 +201,8 @@ class PlanarArmEnv(BlockEnv):
     def _obstacles(self, context: np.ndarray | None) -> np.ndarray:
         return np.asarray(context, dtype=np.float64).reshape(self.N_OBSTACLES, 3)
 
-    def _render_background(self, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        S = self.cfg.image_size
-        labels = rasterise_discs(obstacles, self.cfg.workspace_half, S).astype(np.uint8)
-        background = np.empty((S, S, 3), np.uint8)
-        background[:] = BACKGROUND_RGB
-        background[labels == LABEL_OBSTACLE] = OBSTACLE_RGB
-        return background, labels
+    def _obstacle_labels(self, obstacles: np.ndarray) -> np.ndarray:
+        return rasterise_discs(obstacles, self.cfg.workspace_half, self.cfg.image_size)
 
     # -- configuration space ----------------------------------------------------------------
     def _free_q(self, q: np.ndarray, discs: np.ndarray, clearance: float = 0.0) -> np.ndarray:
@@ -255,11 +250,8 @@ class PlanarArmEnv(BlockEnv):
     # -- physics ------------------------------------------------------------------------------
     def _build_world(self) -> None:
         """(Re)create the PyBullet world: the obstacles as cylinders, the arm at ``_pos``."""
+        self._set_physics()
         cid, cfg = self._client, self.cfg
-        p.resetSimulation(physicsClientId=cid)
-        p.setGravity(0, 0, 0, physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=cfg.control_dt / cfg.substeps,
-                                    numSubSteps=1, physicsClientId=cid)
         self._obstacle_ids = []
         for cx, cy, r in self._scene.obstacles:
             col = p.createCollisionShape(p.GEOM_CYLINDER, radius=float(r), height=0.2,
@@ -285,7 +277,7 @@ class PlanarArmEnv(BlockEnv):
                 visualFrameOrientation=along_x, rgbaColor=[c / 255 for c in rgb] + [1],
                 physicsClientId=cid) if self._visuals else -1)
         l1, l2 = cfg.link_lengths
-        self._block_id = p.createMultiBody(
+        self._body_id = p.createMultiBody(
             baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
             basePosition=[0, 0, 0], linkMasses=[1.0, 1.0], linkCollisionShapeIndices=cols,
             linkVisualShapeIndices=viss, linkPositions=[[0, 0, 0], [l1, 0, 0]],
@@ -295,12 +287,12 @@ class PlanarArmEnv(BlockEnv):
             linkJointTypes=[p.JOINT_REVOLUTE] * 2, linkJointAxis=[[0, 0, 1]] * 2,
             physicsClientId=cid)
         for link, limit in ((0, cfg.q1_limit), (1, cfg.q2_limit)):
-            p.changeDynamics(self._block_id, link, lateralFriction=0.0, restitution=0.0,
+            p.changeDynamics(self._body_id, link, lateralFriction=0.0, restitution=0.0,
                              linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                              jointLowerLimit=-limit, jointUpperLimit=limit, physicsClientId=cid)
-            p.resetJointState(self._block_id, link, float(self._pos[link]), 0.0,
+            p.resetJointState(self._body_id, link, float(self._pos[link]), 0.0,
                               physicsClientId=cid)
-        p.setJointMotorControlArray(self._block_id, [0, 1], p.VELOCITY_CONTROL,
+        p.setJointMotorControlArray(self._body_id, [0, 1], p.VELOCITY_CONTROL,
                                     targetVelocities=[0.0, 0.0],
                                     forces=[cfg.motor_force] * 2, physicsClientId=cid)
 
@@ -356,22 +348,12 @@ class PlanarArmEnv(BlockEnv):
         if not self._visuals:
             self._visuals = True
             self._build_world()
-        S, W = self.cfg.image_size, self.cfg.workspace_half
-        s = 2 * W / S
-        dist = 1000.0  # far, narrow perspective camera: orthographic to 1e-3 px
-        eye, target = [s / 2, s / 2, dist], [s / 2, s / 2, 0.0]
-        view = p.computeViewMatrix(eye, target, [0, 1, 0], physicsClientId=self._client)
-        fov = float(np.degrees(2 * np.arctan(W / dist)))
-        proj = p.computeProjectionMatrixFOV(fov, 1.0, dist - 10, dist + 10,
-                                            physicsClientId=self._client)
-        _, _, rgb, _, seg = p.getCameraImage(
-            S, S, view, proj, renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX, physicsClientId=self._client)
-        rgb = np.asarray(rgb, dtype=np.uint8).reshape(S, S, 4)[..., :3].copy()
-        seg = np.asarray(seg).reshape(S, S)
+        rgb, seg = self.top_down_camera(self._client, self.cfg.workspace_half,
+                                        self.cfg.image_size,
+                                        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
         body, link = seg & ((1 << 24) - 1), (seg >> 24) - 1
-        labels = np.zeros((S, S), np.uint8)
+        labels = np.zeros(seg.shape, np.uint8)
         labels[(seg >= 0) & np.isin(body, self._obstacle_ids)] = LABEL_OBSTACLE
-        labels[(seg >= 0) & (body == self._block_id) & (link == 0)] = LABEL_LINK1
-        labels[(seg >= 0) & (body == self._block_id) & (link == 1)] = LABEL_LINK2
+        labels[(seg >= 0) & (body == self._body_id) & (link == 0)] = LABEL_LINK1
+        labels[(seg >= 0) & (body == self._body_id) & (link == 1)] = LABEL_LINK2
         return rgb, labels

@@ -1,11 +1,12 @@
-"""Shared plumbing of the image-observation environments (``BlockEnv``, ``CableEnv``,
-``MetaworldEnv``): configuration and spaces, action checking, ``render``,
-``render_sim_state`` and ``__del__``."""
+"""Shared plumbing of the image-observation environments (``PlanarSceneEnv``, ``CableEnv``,
+``MetaworldEnv``): the test case (``Task``), the step limit, configuration and spaces,
+action checking, ``render``, ``render_sim_state`` and ``__del__``."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -13,24 +14,76 @@ import numpy as np
 
 #: env settings added after datasets were first recorded, with the value data recorded
 #: before them was collected with (a recorded ``env_cfg`` without the key ran with it)
-LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0}
+LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0, "data_policy.start_share": 0.0}
+"""Values that settings added later had before they existed, by dotted name (a nested
+config's field as ``"data_policy.start_share"``): records from before the setting lack it."""
 
 
-def settings_differ(recorded: dict, now: dict, ignore: tuple[str, ...] = ()) -> list[str]:
+def settings_differ(recorded: dict, now: dict, ignore: tuple[str, ...] = (),
+                    _prefix: str = "") -> list[str]:
     """The settings of ``now`` (an env config as a JSON dict) that a ``recorded`` one does
-    not share: a key the record lacks takes its ``LEGACY_CFG_DEFAULTS`` value (or is not
-    compared when it has none); keys only in the record (settings since removed) are not
-    compared."""
+    not share, by dotted name (nested configs compared field by field): a key the record
+    lacks takes its ``LEGACY_CFG_DEFAULTS`` value (or is not compared when it has none);
+    keys only in the record (settings since removed) are not compared."""
     out = []
     for k, v in now.items():
-        if k in ignore:
+        name = _prefix + k
+        if name in ignore:
             continue
         if k in recorded:
-            if recorded[k] != v:
-                out.append(k)
-        elif k in LEGACY_CFG_DEFAULTS and LEGACY_CFG_DEFAULTS[k] != v:
-            out.append(k)
+            if isinstance(v, dict) and isinstance(recorded[k], dict):
+                out += settings_differ(recorded[k], v, ignore, name + ".")
+            elif recorded[k] != v:
+                out.append(name)
+        elif name in LEGACY_CFG_DEFAULTS and LEGACY_CFG_DEFAULTS[name] != v:
+            out.append(name)
     return sorted(out)
+
+
+def setting_value(cfg: dict, name: str) -> Any:
+    """The value of dotted setting ``name`` in config dict ``cfg``, its
+    ``LEGACY_CFG_DEFAULTS`` value where the config predates it (None if neither)."""
+    v: Any = cfg
+    for part in name.split("."):
+        if not isinstance(v, dict) or part not in v:
+            return LEGACY_CFG_DEFAULTS.get(name)
+        v = v[part]
+    return v
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """One test case: where the system starts, where it should go, and the scene. The
+    planar scenes' ``start`` and ``goal`` are positions (the two controlled coordinates);
+    ``CableTask`` and ``MetaworldTask`` add fields and hold full true states there."""
+
+    start: np.ndarray
+    """(2,) float32 start position."""
+    goal: np.ndarray
+    """(2,) float32 goal position."""
+    goal_image: np.ndarray
+    """(64, 64, 3) uint8: the scene with the system at the goal."""
+    context: np.ndarray | None
+    """(P,) float32 context parameters, None for unparameterised envs."""
+    context_image: np.ndarray | None
+    """(64, 64, 3) uint8 scene without the moving parts, None for unparameterised envs."""
+    difficulty: str
+
+
+class TableStepLimit:
+    """The ``default_max_steps`` of an environment class: its entry of ``envs.STEP_LIMITS``
+    (appendix Table 6), found by the class's ``name``. The table in envs/__init__.py is the
+    one place the limits are written: gymnasium's registration and every class read it. A
+    class without an entry (one of a user's own) assigns ``default_max_steps`` itself."""
+
+    def __get__(self, obj: Any, cls: type) -> int:
+        import envs  # loaded already: an environment class is imported through the package
+        name = getattr(cls, "name", "")
+        try:
+            return envs.STEP_LIMITS[name]
+        except KeyError:
+            raise AttributeError(f"{cls.__name__}: no step limit for {name!r} in "
+                                 "envs.STEP_LIMITS; set default_max_steps") from None
 
 
 class ImageEnvMixin:
@@ -38,7 +91,8 @@ class ImageEnvMixin:
 
     metadata: dict[str, Any]
     state_names: tuple[str, ...]
-    default_max_steps: int
+    default_max_steps = TableStepLimit()
+    """Steps before an episode is truncated when the config's ``max_steps`` is None."""
 
     def _configure(self, cfg: Any, overrides: dict[str, Any], render_mode: str | None,
                    action_dim: int) -> None:

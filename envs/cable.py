@@ -59,8 +59,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from envs.base import ImageEnvMixin
-from envs.block import Task
+from envs.base import ImageEnvMixin, Task
 from envs.controllers import RolloutResult as _RolloutResult
 
 logger = logging.getLogger(__name__)
@@ -184,7 +183,8 @@ class CableCfg:
     """Still steps after the cable is laid along a configuration's curve (which is not an
     equilibrium: the cable straightens a little and comes to rest against the posts)."""
     max_steps: int | None = None
-    """Truncation limit; None takes Table 6's 50."""
+    """Truncation limit; None takes the environment's appendix Table 6 limit
+    (``envs.STEP_LIMITS``)."""
     image_size: int = 64
     """Observation height and width in pixels."""
     msaa_samples: int = 4
@@ -439,7 +439,6 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
     name: ClassVar[str] = "Cable"
-    default_max_steps: ClassVar[int] = 50  # appendix Table 6
     difficulties: ClassVar[tuple[str, ...]] = ("hard",)
     default_difficulty: ClassVar[str] = "hard"
     N_POSTS: ClassVar[int] = 4

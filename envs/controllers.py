@@ -6,11 +6,15 @@ baselines for the learned planner. Never used by ELAST itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
-from envs.block import BlockEnv, Task
+from envs.base import Task
+
+if TYPE_CHECKING:  # the controllers never make a simulator of their own
+    from envs.planar import PlanarSceneEnv
 
 
 def straight_line_action(pos: np.ndarray, goal: np.ndarray, max_step: float) -> np.ndarray:
@@ -20,7 +24,7 @@ def straight_line_action(pos: np.ndarray, goal: np.ndarray, max_step: float) -> 
     return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
-def geodesic_action(env: BlockEnv, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
+def geodesic_action(env: PlanarSceneEnv, pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Step towards the point one max step along the shortest path (descending the
     configuration-space distance field of the current context): (2,) float32."""
     step = env.cfg.max_step
@@ -41,7 +45,7 @@ class RolloutResult:
 def rollout(env: gym.Env, task: Task, controller: str = "geodesic",
             seed: int = 0) -> RolloutResult:
     """Run ``controller`` ("geodesic" or "straight") on ``task`` until success or truncation."""
-    base: BlockEnv = env.unwrapped  # type: ignore[assignment]
+    base: PlanarSceneEnv = env.unwrapped  # type: ignore[assignment]
     _, info = env.reset(seed=seed, options={"task": task})
     states = [info["state"]]
     goal = np.asarray(task.goal, np.float64)

@@ -63,7 +63,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from envs.base import LEGACY_CFG_DEFAULTS, settings_differ
+from envs.base import setting_value, settings_differ
 
 logger = logging.getLogger(__name__)
 
@@ -424,8 +424,8 @@ def _prepare_dir(out: Path, plan: dict[str, Any],
                 was, now = old.get("env_cfg") or {}, plan.get("env_cfg") or {}
                 shown = ", ".join(
                     [f"{k}: {old.get(k)!r} there, {plan.get(k)!r} asked" for k in diff]
-                    + [f"env_cfg.{k}: {was.get(k, LEGACY_CFG_DEFAULTS.get(k))!r} there, "
-                       f"{now.get(k)!r} asked" for k in cfg_diff])
+                    + [f"env_cfg.{k}: {setting_value(was, k)!r} there, "
+                       f"{setting_value(now, k)!r} asked" for k in cfg_diff])
                 raise DatasetError(
                     f"{out} already holds a different dataset ({shown}). Pass overwrite=True "
                     f"(--overwrite) to replace it, or choose another directory.")

@@ -44,8 +44,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from envs.base import ImageEnvMixin
-from envs.block import Task
+from envs.base import ImageEnvMixin, Task
 
 logger = logging.getLogger(__name__)
 
@@ -104,6 +103,12 @@ class DataPolicyCfg:
     [0, warmup_max], unrecorded, so that recorded episodes start anywhere along the way from
     a test-case start to the goal (the scripted policy needs 55-75 steps; a 50-step episode
     from the start alone rarely reaches the object). 0: episodes start at test-case starts."""
+    start_share: float = 0.0
+    """Share of episodes recorded from the test-case-like start itself, without the warmup
+    (the others draw their warmup as above). The warmup spreads the starts along the whole
+    way, so the start box, where every plan begins, gets few of them: in Button's first
+    tracking-hand dataset 1.7 % of the states lay in its start box (docs/MODELS.md). 0: the
+    warmup alone (and the random stream of datasets collected before this setting)."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +118,8 @@ class MetaworldCfg:
     image_size: int = 64
     """Observation height and width in pixels."""
     max_steps: int | None = None
-    """Truncation limit; None takes the appendix Table 6 value (75)."""
+    """Truncation limit; None takes the environment's appendix Table 6 limit
+    (``envs.STEP_LIMITS``)."""
     msaa_samples: int = 4
     """Multisampling of the offscreen buffer: 0 is about 1.5x faster to render but aliased,
     and the hand's 1 cm (about 1 px) steps then show only when they cross pixel edges."""
@@ -137,8 +143,9 @@ class MetaworldCfg:
     max_tries: int = 50
     """Start draws per test case before ``sample_task`` gives up (the scripted policy fails
     within the step limit from a few starts; those are redrawn)."""
-    data_policy: DataPolicyCfg = DataPolicyCfg()
-    """How ``collect_episode`` chooses actions."""
+    data_policy: DataPolicyCfg | None = None
+    """How ``collect_episode`` chooses actions; None takes the task's
+    ``default_data_policy``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,9 +200,10 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     name: ClassVar[str] = ""
     mw_env: ClassVar[str] = ""
     mw_policy: ClassVar[str] = ""
-    default_max_steps: ClassVar[int] = 75
     default_track_substeps: ClassVar[int] = 40
     """``MetaworldCfg.track_substeps`` when the config leaves it None."""
+    default_data_policy: ClassVar[DataPolicyCfg] = DataPolicyCfg()
+    """``MetaworldCfg.data_policy`` when the config leaves it None."""
     difficulties: ClassVar[tuple[str, ...]] = ("hard",)
     default_difficulty: ClassVar[str] = "hard"
     context_names: ClassVar[tuple[str, ...]] = ()
@@ -216,6 +224,8 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         S = cfg.image_size
         if cfg.track_substeps is None:  # resolved, so that datasets record the number
             self.cfg = cfg = dataclasses.replace(cfg, track_substeps=self.default_track_substeps)
+        if cfg.data_policy is None:  # resolved, so that datasets record the policy
+            self.cfg = cfg = dataclasses.replace(cfg, data_policy=self.default_data_policy)
         if int(cfg.track_substeps) != cfg.track_substeps or cfg.track_substeps < 0:
             raise ValueError(f"track_substeps must be an integer >= 0, got {cfg.track_substeps!r}")
         self.state_names: tuple[str, ...] = ("hand_x", "hand_y", "hand_z", "gripper",
@@ -491,7 +501,9 @@ class MetaworldEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         hand, objects = self.sample_start(rng)
         self.reset(options={"hand": hand, "objects": objects})
         p = self.cfg.data_policy
-        for _ in range(int(rng.integers(0, p.warmup_max + 1))):
+        # no draw at start_share 0: the random stream of the datasets from before the share
+        at_start = p.start_share > 0 and rng.random() < p.start_share
+        for _ in range(0 if at_start else int(rng.integers(0, p.warmup_max + 1))):
             self._sim_step(self.scripted_action() + rng.normal(0.0, p.noise, 4))
         o, info = self.render_image(), self._info()
         S = self.cfg.image_size
@@ -519,6 +531,10 @@ class ButtonEnv(MetaworldEnv):
     object_names = ("button_x", "button_y", "button_z")
     motion_groups = {"button": (4, 5, 6)}
     hand_box = ((-0.3, 0.40, 0.05), (0.3, 0.50, 0.15))
+    # a larger start box and a longer way than the others: 1.7 % of the first tracking-hand
+    # dataset's states lay in the start box, and the first plans' trees could not leave it
+    # (docs/MODELS.md, "Button: the start box in the data")
+    default_data_policy = DataPolicyCfg(start_share=0.4)
     camera = (150.0, -25.0, 1.3, (0.0, 0.65, 0.22))
 
 

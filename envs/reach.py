@@ -38,24 +38,24 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from envs.block import (
-    BACKGROUND_RGB,
-    BLOCK_RGB,
-    LABEL_OBSTACLE,
-    OBSTACLE_RGB,
-    BlockEnv,
-    Scene,
-)
 from envs.geometry import (
     ConfigGrid,
     capsule_coverage,
     capsule_distances,
     rect_signed_distance,
 )
+from envs.planar import (
+    BACKGROUND_RGB,
+    CONTROLLED_RGB,
+    LABEL_OBSTACLE,
+    OBSTACLE_RGB,
+    Scene,
+    SlidingBodyEnv,
+)
 
 ARM_LOW_RGB = np.array([95.0, 100.0, 110.0])
 ARM_HIGH_RGB = np.array([205.0, 208.0, 215.0])
-HAND_RGB = BLOCK_RGB
+HAND_RGB = CONTROLLED_RGB
 LABEL_ARM, LABEL_HAND = 2, 3
 PANDA_URDF = "franka_panda/panda.urdf"
 PANDA_EE_LINK = 11  # panda_grasptarget: between the finger tips
@@ -100,7 +100,8 @@ class ReachCfg:
     goal_tol: float = 0.02
     """Success radius around the goal (2.6 px): one max step per axis, a fifth of a pocket."""
     max_steps: int | None = None
-    """Truncation limit; None takes Table 6's 150."""
+    """Truncation limit; None takes the environment's appendix Table 6 limit
+    (``envs.STEP_LIMITS``)."""
     image_size: int = 64
     """Observation height and width in pixels."""
     grid_cells: int = 128
@@ -133,10 +134,10 @@ _HAND_HALF_SPAN = 0.075
 _HAND_RADIUS = 0.03
 
 
-class ReachEnv(BlockEnv):
+class ReachEnv(SlidingBodyEnv):
     """Reach: the Panda's end-effector round a T on a table, observed top-down.
 
-    Positions in the ``BlockEnv`` API are end-effector positions (x, y) in metres:
+    Positions in the ``PlanarSceneEnv`` API are end-effector positions (x, y) in metres:
     ``sample_free_positions`` draws positions where the fingers clear the T and the
     workspace edge, ``geodesic_distance`` is the shortest such path (the fingers a disc of
     ``ee_radius``), ``render_state(pos)`` draws the arm with its end-effector at pos.
@@ -146,7 +147,6 @@ class ReachEnv(BlockEnv):
     """
 
     name = "Reach"
-    default_max_steps = 150
     difficulties = ("easy", "hard")
     cfg_class = ReachCfg
     position_noun = "end-effector position"
@@ -212,7 +212,9 @@ class ReachEnv(BlockEnv):
         return (a, b) if rng.random() < 0.5 else (b, a)
 
     # -- physics ------------------------------------------------------------------------------
-    def _block_shapes(self) -> tuple[int, int]:
+    def _body_shapes(self) -> tuple[int, int]:
+        """The fingers' cylinder: collision and visual shape ids (visual -1 without
+        visuals)."""
         cid, r = self._client, self.cfg.ee_radius
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=r, height=0.3, physicsClientId=cid)
         vis = (p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=0.3,
@@ -361,20 +363,10 @@ class ReachEnv(BlockEnv):
         table and the T, end-effector at the current position: rgb (64, 64, 3) uint8 and
         labels (64, 64) uint8 (0 table, 1 T, 2 arm, 3 link 7, hand and fingers). About 40 ms."""
         cid, panda, t_ids = self._pose_camera_panda(self._pos)
-        S, H = self.cfg.image_size, self.cfg.half_size
-        s = 2 * H / S
-        dist = 1000.0  # far, narrow perspective camera: orthographic to 1e-3 px
-        eye, target = [s / 2, s / 2, dist], [s / 2, s / 2, 0.0]
-        view = p.computeViewMatrix(eye, target, [0, 1, 0], physicsClientId=cid)
-        fov = float(np.degrees(2 * np.arctan(H / dist)))
-        proj = p.computeProjectionMatrixFOV(fov, 1.0, dist - 10, dist + 10, physicsClientId=cid)
-        _, _, rgb, _, seg = p.getCameraImage(
-            S, S, view, proj, renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX, physicsClientId=cid)
-        rgb = np.asarray(rgb, dtype=np.uint8).reshape(S, S, 4)[..., :3].copy()
-        seg = np.asarray(seg).reshape(S, S)
+        rgb, seg = self.top_down_camera(cid, self.cfg.half_size, self.cfg.image_size,
+                                        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
         body, link = seg & ((1 << 24) - 1), (seg >> 24) - 1
-        labels = np.zeros((S, S), np.uint8)
+        labels = np.zeros(seg.shape, np.uint8)
         labels[(seg >= 0) & np.isin(body, t_ids)] = LABEL_OBSTACLE
         labels[(seg >= 0) & (body == panda)] = LABEL_ARM
         labels[(seg >= 0) & (body == panda) & (link >= 6)] = LABEL_HAND

@@ -5,7 +5,8 @@ Metaworld and cable tasks").
     MUJOCO_GL=egl python examples/metaworld_start_probe.py [--env Button] [--model DIR] \
         [--data data/Button]
 
-With --data it also prints how far the hand moves a step in the dataset's first shard.
+With --data it also prints how far the hand moves a step in the dataset's first shard and
+how much of the dataset lies in the start box (``--coverage-only``: that alone).
 """
 
 from __future__ import annotations
@@ -18,6 +19,19 @@ import elast_ompl
 import envs
 import training
 from elast_ompl import ElastCfg
+from training.paths import MODELS_DIR
+
+
+def start_box_coverage(data: str, hand_box) -> None:
+    """How much of a dataset lies in the test cases' start box of the hand (every plan
+    starts there): the share of all states and of the episodes' first states."""
+    import glob
+    lo, hi = (np.asarray(b) for b in hand_box)
+    hands = np.concatenate([np.load(f)["states"][..., :3]
+                            for f in sorted(glob.glob(f"{data}/shard_*.npz"))])
+    inside = np.all((hands >= lo) & (hands <= hi), axis=-1)
+    print(f"data: {100 * inside.mean():.1f} % of the states and {100 * inside[:, 0].mean():.1f}"
+          f" % of the episodes' first states lie in the start box ({len(hands)} episodes)")
 
 
 def main() -> None:
@@ -26,15 +40,21 @@ def main() -> None:
     ap.add_argument("--model", default=None)
     ap.add_argument("--cases", default="1001,1002,1003", help="validation case seeds")
     ap.add_argument("--data", default=None, help="the task's dataset directory")
+    ap.add_argument("--coverage-only", action="store_true",
+                    help="with --data: only the data's figures, no model")
     args = ap.parse_args()
+    env = envs.make(args.env)
+    u = env.unwrapped
     if args.data:
         states = np.load(f"{args.data}/shard_00000.npz")["states"]
         hand = 100 * np.linalg.norm(np.diff(states[..., :3], axis=1), axis=-1)
         print(f"data: the hand moves {np.median(hand):.2f} cm a step (median; 90th "
               f"percentile {np.percentile(hand, 90):.2f} cm)")
-    model = training.load_bundle(args.model or f"models/{args.env}")
-    env = envs.make(args.env)
-    u = env.unwrapped
+        start_box_coverage(args.data, u.hand_box)
+    if args.coverage_only:
+        env.close()
+        return
+    model = training.load_bundle(args.model or MODELS_DIR / args.env)
     rng = np.random.default_rng(0)
     print(f"d_avg {model.calibration.d_avg:.3f}")
     try:

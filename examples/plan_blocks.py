@@ -38,7 +38,7 @@ import numpy as np
 import envs
 from elast_cli.common import default_model_path
 from elast_cli.figures import save_episode_gif, save_plan_figure
-from elast_ompl import ElastCfg, MPCCfg, plan_with, run_episode
+from elast_ompl import ElastCfg, MPCCfg, plan_with, quiet_ompl, run_episode
 from training import load_bundle
 
 
@@ -46,7 +46,8 @@ def first_query(model, start_image, goal_image, planner: str, cfg: ElastCfg,
                 time_limit: float | None):
     """One planning query from the start image to the goal image."""
     z_start, z_goal = model.encode(np.stack([start_image, goal_image]))
-    return plan_with(planner, model, z_start, z_goal, cfg, time_limit=time_limit)
+    return plan_with(planner, model, z_start, z_goal, cfg, time_limit=time_limit,
+                     reseed_ompl=True)
 
 
 def execute(env, model, task, planner: str, cfg: MPCCfg):
@@ -65,6 +66,7 @@ def main() -> None:
     args = ap.parse_args()
     # approximate replans are counted in the summary line below instead of logged per step
     logging.getLogger("elast_ompl").setLevel(logging.ERROR)
+    quiet_ompl("warn")  # OMPL's own console log, "debug" until set
 
     model = load_bundle(args.model or default_model_path("elast/BlockS-v0"), env_id="BlockS")
     cfg = MPCCfg.for_env("BlockS", seed=args.seed)

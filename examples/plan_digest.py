@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cases", type=int, default=3)
     args = ap.parse_args(argv)
     from elast_cli.main import build_parser
-    from elast_cli.planning import replay_cases
+    from elast_cli.planning import replay_cases, single_thread
+    single_thread()  # one BLAS/torch thread, as `elast evaluate`; OMPL's console log at warnings
     lines = []
     for env in args.envs.split(","):
         for planner in args.planners.split(","):

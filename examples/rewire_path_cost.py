@@ -19,7 +19,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -27,6 +26,7 @@ import envs  # noqa: E402
 from elast_ompl.planner.cfg import ElastCfg  # noqa: E402
 from elast_ompl.planner.search import plan  # noqa: E402
 from training import load_bundle  # noqa: E402
+from training.paths import MODELS_DIR  # noqa: E402
 
 
 def main() -> None:
@@ -37,7 +37,7 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=20)
     args = ap.parse_args()
     diff = None if args.difficulty in ("none", "") else args.difficulty
-    model = load_bundle(args.model or Path(__file__).resolve().parents[1] / "models" / args.env)
+    model = load_bundle(args.model or MODELS_DIR / args.env)
     env = envs.make(args.env)
     u = env.unwrapped
     rows: dict[bool, list[tuple[bool, float, int]]] = {True: [], False: []}

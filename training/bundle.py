@@ -41,6 +41,7 @@ from training.models import (
     VAEEncoder,
     encoder_channels,
 )
+from training.paths import MODELS_DIR as SHIPPED_MODELS_DIR
 from training.runtime import ModelCalibration, NumpyEnsemble, NumpyMLP, TrainedLatentModel
 
 __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "load_bundle",
@@ -51,10 +52,6 @@ __all__ = ["BUNDLE_FORMAT", "BundleError", "build_modules", "write_bundle", "loa
 log = logging.getLogger(__name__)
 
 BUNDLE_FORMAT = "elast-bundle/1"
-#: the bundles shipped with the repository, models/<ShortName>/ (override: ELAST_MODELS);
-#: the `elast` command's default models (``elast_cli.common.MODELS_DIR``) are these
-SHIPPED_MODELS_DIR = Path(os.environ.get("ELAST_MODELS",
-                                         Path(__file__).resolve().parents[1] / "models"))
 #: the files whose checksums config.json carries
 BUNDLE_FILES = ("weights.pt", "calibration.json", "fingerprint.json")
 #: the keys load_bundle reads from config.json
@@ -301,7 +298,10 @@ def load_shipped(env: str) -> TrainedLatentModel:
 
 
 def short_env(env_id: str) -> str:
-    """'elast/BlockS-v0' -> 'BlockS'."""
+    """The stem of a bundle's environment id: 'elast/BlockS-v0' -> 'BlockS' (namespace and
+    version dropped). For the repository's environments it is ``envs.short_name``; training
+    does not import envs (docs/API.md: three packages, each usable on its own), and a
+    bundle may be of an environment envs does not register, so the id is parsed here."""
     return env_id.split("/")[-1].rsplit("-v", 1)[0]
 
 

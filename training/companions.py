@@ -66,7 +66,7 @@ def parent_bundle(bundle_dir: str | Path, data: TrainingData) -> tuple[TrainedLa
 
 
 def start_companion(out: Path, kind: str, what: str, cfg, seed: int, data: TrainingData,
-                    parent_sha: str, overwrite: bool, threads: int | None) -> Path:
+                    parent_sha: str, overwrite: bool) -> Path:
     """Prepare ``out/.work`` (resuming a run of the same settings); refuses to replace a
     finished companion without ``overwrite``. ``what`` names it in messages."""
     if (out / "config.json").exists():
@@ -74,8 +74,6 @@ def start_companion(out: Path, kind: str, what: str, cfg, seed: int, data: Train
             raise FileExistsError(f"{out} already holds a trained {what}; pass --overwrite "
                                   "to replace it")
         (out / "config.json").unlink()  # reads as incomplete until rewritten
-    if threads:
-        torch.set_num_threads(threads)
     work = out / ".work"
     prepare_work_dir(work, {"kind": kind, "cfg": dataclasses.asdict(cfg), "seed": seed,
                             "env_id": data.env_id, "fingerprint": data.fingerprint,

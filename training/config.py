@@ -2,7 +2,7 @@
 
 Profiles: ``paper`` follows appendix A.1.3 (encoder 5e4 iterations, dynamics and policy
 5e5, density 1.5e5, batch 64); ``quick`` is the budget that trains every BlockS model in
-about ten minutes on a 2-core CPU while meeting the quality targets (docs/MODELS.md).
+minutes on a 2-core CPU while meeting the quality targets (docs/MODELS.md, "Training").
 ``baseline_profile`` gives the same budgets to the behavioural-cloning baselines: the
 latent GCBC trains like the policy, the visual GCBC like the encoder.
 """
@@ -25,7 +25,8 @@ class EncoderCfg:
 
     latent_dim: int = 16
     #: prediction horizon of the InfoNCE term. Larger k makes the latent more
-    #: position-like but costs (k+1) image encodings per sample (about 2x at k=3).
+    #: position-like but costs (k+1) image encodings per sample (what k=3 costs:
+    #: docs/MODELS.md, "The Metaworld and cable tasks").
     k: int = 1
     #: weight K_h of the one-step consistency term. Too small: the forward model drifts from
     #: the encoder and the latent is not dynamics-consistent; too big: latents shrink together.
@@ -163,12 +164,11 @@ class TrainCfg:
 #: Per-environment departures from a profile, applied by ``profile(..., env_id=...)``
 #: (``elast train`` passes the dataset's env). BlockParam8 (appendix D.7, 8 random
 #: obstacles): with the image and context image stacked, the CPC latent of the same block
-#: position differs from layout to layout and the one-step dynamics error was 0.48 d_avg
-#: (BlockParam: 0.17) whatever the context input of the dynamics; the difference image
-#: makes the latent layout-free. But the 16-d context vector still cannot say where eight
-#: obstacles lie (held-out-layout blocked-step error 0.47 d_avg against 0.55 without it,
-#: 0.25 with the window), so the heads also read the context image's window around the
-#: block (``context_glimpse``). Measured in docs/MODELS.md ("BlockParam8").
+#: position differs from layout to layout, and no context input of the dynamics makes up
+#: for it; the difference image makes the latent layout-free. But the 16-d context vector
+#: still cannot say where eight obstacles lie, so the heads also read the context image's
+#: window around the block (``context_glimpse``). The measurements behind both:
+#: docs/MODELS.md ("BlockParam8").
 ENV_TRAIN_OVERRIDES: dict[str, dict] = {
     "elast/BlockParam8-v0": {"encoder_context": "difference", "context_glimpse": 8},
     # PlanarArm: the same lesson, measured on its seed-0 model (docs/MODELS.md, "PlanarArm")
@@ -179,8 +179,8 @@ ENV_TRAIN_OVERRIDES: dict[str, dict] = {
 #: budgets are larger already). Each is measured in docs/MODELS.md.
 QUICK_OVERRIDES: dict[str, dict] = {
     # PlanarArm: ten times the quick budget for the dynamics ensemble and the policy (the
-    # representation unchanged): one-step error 0.39 -> 0.34 d_avg, validation success 18
-    # -> 24 of 40 (case seeds 1000-1039; docs/MODELS.md, "The arm tasks")
+    # representation unchanged): a smaller one-step error and more validation cases
+    # solved (docs/MODELS.md, "The arm tasks")
     "elast/PlanarArm-v0": {"ensemble": {"iterations": 200_000},
                            "policy": {"iterations": 200_000}},
 }
@@ -311,7 +311,7 @@ class ProposalCfg:
     #: -inf and the likelihood to +inf.
     min_log_std: float = -5.0
     batch_size: int = 256
-    #: an MLP iteration costs about a millisecond here: 20000 are 20-40 s.
+    #: the seconds the quick profile's iterations take: docs/MODELS.md, "Training".
     iterations: int = 20000
     lr: float = 1e-3
 

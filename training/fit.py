@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -9,14 +10,14 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
 
-__all__ = ["FitResult", "fit", "atomic_torch_save", "prepare_work_dir"]
+__all__ = ["FitResult", "fit", "atomic_torch_save", "prepare_work_dir", "torch_threads"]
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,22 @@ class FitResult:
     final_metrics: dict
     #: of ``seconds``, those spent by earlier, interrupted runs
     earlier_seconds: float = 0.0
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with torch's intra-op thread count set to ``threads`` and restore the
+    previous count afterwards; None or 0 leaves it as it is. The training functions take
+    their ``threads`` argument through this, so they leave the process as they found it."""
+    if not threads:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def atomic_torch_save(obj, path: Path) -> None:

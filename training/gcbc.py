@@ -43,7 +43,7 @@ from training.companions import (
 )
 from training.config import BASELINE_KINDS, GCBCCfg, VisualGCBCCfg
 from training.data import TrainingData
-from training.fit import fit
+from training.fit import fit, torch_threads
 from training.models import GCBCPolicy, VisualGCBCPolicy
 from training.runtime import NumpyMLP, check_batch, check_images, check_out
 
@@ -154,26 +154,29 @@ def train_gcbc(data: TrainingData, bundle_dir: str | Path, cfg: GCBCCfg, *, seed
                progress: bool = True, overwrite: bool = False,
                threads: int | None = None) -> BaselineResult:
     """Train CPC-GCBC on the latents of the bundle at ``bundle_dir`` (appendix C.3) and
-    save it to ``<bundle>/baselines/gcbc``; resumes an interrupted run."""
-    t0 = time.perf_counter()
-    model, parent_sha = parent_bundle(bundle_dir, data)
-    out = baseline_dir(bundle_dir, "gcbc")
-    work = start_companion(out, "gcbc", "gcbc baseline", cfg, seed, data, parent_sha,
-                           overwrite, threads)
-    z_all, c_ep = dataset_latents(model, data, work)
-    torch.manual_seed(seed)
-    net = GCBCPolicy(cfg, model.latent_dim, data.action_dim,
-                     0 if c_ep is None else c_ep.shape[1])
-    z, a = torch.from_numpy(z_all), torch.from_numpy(data.actions)
-    c = None if c_ep is None else torch.from_numpy(c_ep)
+    save it to ``<bundle>/baselines/gcbc``; resumes an interrupted run. Seeds torch's
+    global generator with ``seed``; ``threads``: torch's thread count while training
+    (restored afterwards; None: as it is)."""
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        model, parent_sha = parent_bundle(bundle_dir, data)
+        out = baseline_dir(bundle_dir, "gcbc")
+        work = start_companion(out, "gcbc", "gcbc baseline", cfg, seed, data, parent_sha,
+                               overwrite)
+        z_all, c_ep = dataset_latents(model, data, work)
+        torch.manual_seed(seed)
+        net = GCBCPolicy(cfg, model.latent_dim, data.action_dim,
+                         0 if c_ep is None else c_ep.shape[1])
+        z, a = torch.from_numpy(z_all), torch.from_numpy(data.actions)
+        c = None if c_ep is None else torch.from_numpy(c_ep)
 
-    def step(it):
-        ep, t, tg = data.sample_goals(cfg.batch_size)
-        return net.loss(z[ep, t], z[ep, tg], a[ep, t], None if c is None else c[ep])
-    r = fit("gcbc", net, step, cfg.iterations, cfg.lr, work, progress=progress)
-    return finish_companion(out, work, net, BASELINE_FORMAT, cfg, seed, model, parent_sha,
-                            data, r, t0, latent_dim=model.latent_dim,
-                            context_dim=0 if c is None else c.shape[1])
+        def step(it):
+            ep, t, tg = data.sample_goals(cfg.batch_size)
+            return net.loss(z[ep, t], z[ep, tg], a[ep, t], None if c is None else c[ep])
+        r = fit("gcbc", net, step, cfg.iterations, cfg.lr, work, progress=progress)
+        return finish_companion(out, work, net, BASELINE_FORMAT, cfg, seed, model, parent_sha,
+                                data, r, t0, latent_dim=model.latent_dim,
+                                context_dim=0 if c is None else c.shape[1])
 
 
 def train_visual_gcbc(data: TrainingData, bundle_dir: str | Path, cfg: VisualGCBCCfg, *,
@@ -181,27 +184,29 @@ def train_visual_gcbc(data: TrainingData, bundle_dir: str | Path, cfg: VisualGCB
                       threads: int | None = None) -> BaselineResult:
     """Train visual GCBC on the images (appendix C.7) and save it to
     ``<bundle>/baselines/visual_gcbc``; resumes an interrupted run. The bundle supplies
-    the action bounds and the identity the baseline is stored under."""
-    t0 = time.perf_counter()
-    model, parent_sha = parent_bundle(bundle_dir, data)
-    out = baseline_dir(bundle_dir, "visual_gcbc")
-    work = start_companion(out, "visual_gcbc", "visual_gcbc baseline", cfg, seed, data,
-                           parent_sha, overwrite, threads)
-    torch.manual_seed(seed)
-    mean = data.mean_image()
-    net = VisualGCBCPolicy(data.action_dim, mean, data.pixel_std(mean),
-                           data.mean_context_image(), data.context_pixel_std())
-    net = net.to(memory_format=torch.channels_last)
-    a = torch.from_numpy(data.actions)
+    the action bounds and the identity the baseline is stored under. ``seed`` and
+    ``threads`` as for ``train_gcbc``."""
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        model, parent_sha = parent_bundle(bundle_dir, data)
+        out = baseline_dir(bundle_dir, "visual_gcbc")
+        work = start_companion(out, "visual_gcbc", "visual_gcbc baseline", cfg, seed, data,
+                               parent_sha, overwrite)
+        torch.manual_seed(seed)
+        mean = data.mean_image()
+        net = VisualGCBCPolicy(data.action_dim, mean, data.pixel_std(mean),
+                               data.mean_context_image(), data.context_pixel_std())
+        net = net.to(memory_format=torch.channels_last)
+        a = torch.from_numpy(data.actions)
 
-    def step(it):
-        ep, t, tg = data.sample_goals(cfg.batch_size)
-        ctx = data.context_of(ep)
-        return net.loss(torch.from_numpy(data.obs[ep, t]), torch.from_numpy(data.obs[ep, tg]),
-                        a[ep, t], None if ctx is None else torch.from_numpy(ctx))
-    r = fit("visual_gcbc", net, step, cfg.iterations, cfg.lr, work, progress=progress)
-    return finish_companion(out, work, net, BASELINE_FORMAT, cfg, seed, model, parent_sha,
-                            data, r, t0)
+        def step(it):
+            ep, t, tg = data.sample_goals(cfg.batch_size)
+            ctx = data.context_of(ep)
+            return net.loss(torch.from_numpy(data.obs[ep, t]), torch.from_numpy(data.obs[ep, tg]),
+                            a[ep, t], None if ctx is None else torch.from_numpy(ctx))
+        r = fit("visual_gcbc", net, step, cfg.iterations, cfg.lr, work, progress=progress)
+        return finish_companion(out, work, net, BASELINE_FORMAT, cfg, seed, model, parent_sha,
+                                data, r, t0)
 
 
 # --- loading ----------------------------------------------------------------------------

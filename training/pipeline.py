@@ -1,9 +1,10 @@
 """Train every model an environment needs, calibrate, and write the bundle.
 
-Stages (each resumable from ``OUT/.work``): context autoencoder (parameterised envs),
-encoder (CPC, or a beta-VAE ablation), latents of the whole dataset, dynamics ensemble,
-NCE density, policy, calibration. ``config.json`` is written last: a bundle without it is
-incomplete and refuses to load.
+``train`` runs the stages in order, one function each (every training stage resumable from
+its checkpoint in ``OUT/.work``): context autoencoder (parameterised envs), encoder (CPC,
+or a beta-VAE ablation), latents of the whole dataset (and, with ``context_glimpse``, the
+glimpse's locator), dynamics ensemble, NCE density, policy, calibration. ``config.json`` is
+written last: a bundle without it is incomplete and refuses to load.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import logging
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from training.bundle import (
 )
 from training.config import TrainCfg
 from training.data import TrainingData
-from training.fit import atomic_torch_save, fit, prepare_work_dir
+from training.fit import FitResult, atomic_torch_save, fit, prepare_work_dir, torch_threads
 from training.models import encoder_input
 from training.runtime import ModelCalibration, TrainedLatentModel
 
@@ -126,6 +127,10 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
           reuse_representation: str | Path | None = None) -> TrainResult:
     """Train, calibrate and save a bundle to ``out_dir``; resumes an interrupted run.
 
+    Seeds torch's and numpy's global generators with ``cfg.seed`` (every stage draws its
+    batches from torch's; the checkpoints store its state). ``threads``: torch's thread
+    count while training (restored afterwards; None: as it is).
+
     ``reuse_representation``: a bundle trained on the same dataset with the same
     representation config (``REPRESENTATION_FIELDS``) whose context AE and encoder are
     taken as trained, so only the latents, dynamics, density and policy are (re)made: what
@@ -135,13 +140,82 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if (out / "config.json").exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a trained bundle; pass --overwrite to "
                               "replace it")
-    if threads:
-        torch.set_num_threads(threads)
-    work = out / ".work"
+    with torch_threads(threads):
+        run = _start_run(data, out / ".work", cfg, progress, overwrite, reuse_representation)
+        ctx = _train_context_ae(run)
+        _train_encoder(run, ctx)
+        z_all = _dataset_latents(run)
+        tr = _transitions(run, z_all, ctx)
+        _train_ensemble(run, tr)
+        _train_density(run, tr)
+        _train_policy(run, tr)
+        calib = _calibrate_run(run, z_all, tr, ctx)
+        return _write_run(run, out, calib)
+
+
+@dataclass
+class _Run:
+    """What every stage of one training run reads (data, config, work directory, the
+    bundle's modules) and what the stages record (seconds and final metrics per stage)."""
+    data: TrainingData
+    cfg: TrainCfg
+    work: Path
+    m: dict[str, torch.nn.Module]
+    progress: bool
+    reused: dict | None
+    started: float
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    final_metrics: dict[str, dict] = field(default_factory=dict)
+    #: training seconds of earlier, interrupted runs, so the recorded total counts them
+    earlier_seconds: float = 0.0
+
+    @property
+    def norm(self):
+        return self.m["normaliser"]
+
+    @property
+    def ctx_norm(self):
+        return self.m.get("context_normaliser")
+
+    def fit_stage(self, stage: str, module: torch.nn.Module, step, iterations: int,
+                  lr: float) -> FitResult:
+        """``fit`` one stage in the work directory (resuming its checkpoint) and record it."""
+        r = fit(stage, module, step, iterations, lr, self.work, progress=self.progress)
+        self.stage_seconds[stage], self.final_metrics[stage] = r.seconds, r.final_metrics
+        self.earlier_seconds += r.earlier_seconds
+        return r
+
+
+@dataclass(frozen=True)
+class _ContextVectors:
+    """The context autoencoder's vectors: (C, K) one per context image, (N, K) one per
+    episode (its context's)."""
+    of_context: torch.Tensor
+    of_episode: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _Transitions:
+    """The dataset's transitions z -> z_next under a, flattened over episodes, with each
+    one's conditioning input c (context vector, then glimpse features; None without a
+    context)."""
+    z: torch.Tensor
+    z_next: torch.Tensor
+    a: torch.Tensor
+    c: torch.Tensor | None
+
+    def c_at(self, idx) -> torch.Tensor | None:
+        return None if self.c is None else self.c[idx]
+
+
+def _start_run(data: TrainingData, work: Path, cfg: TrainCfg, progress: bool,
+               overwrite: bool, reuse_from: str | Path | None) -> _Run:
+    """Create (or resume) the work directory under this run's stamp, seed, and build the
+    bundle's modules; a reused representation is written as finished stages."""
     stamp = {"cfg": cfg.to_dict(), "env_id": data.env_id, "fingerprint": data.fingerprint}
     reused = None
-    if reuse_representation is not None:
-        reused = _reusable(Path(reuse_representation), cfg, data, work)
+    if reuse_from is not None:
+        reused = _reusable(Path(reuse_from), cfg, data, work)
         stamp["reuse_representation"] = reused["weights_sha256"]
     prepare_work_dir(work, stamp, overwrite, normalise=normalise_stamp, resume_same=True)
     if reused is not None and not (work / REUSED_FILE).exists():
@@ -149,9 +223,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
         # while the bundle is rewritten still finds the representation here
         atomic_torch_save({k: v for k, v in reused.items() if k != "src"}, work / REUSED_FILE)
     _seed_all(cfg.seed)
-    t_start = time.perf_counter()
-    times: dict[str, float] = {}
-    finals: dict[str, dict] = {}
+    started = time.perf_counter()
     mean_img = data.mean_image()
     m = build_modules(cfg, action_dim=data.action_dim, mean_image=mean_img,
                       context_mean_image=data.mean_context_image(),
@@ -159,144 +231,173 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
                       step_std=np.ones(cfg.encoder.latent_dim),
                       pixel_std=data.pixel_std(mean_img),
                       context_pixel_std=data.context_pixel_std())
-    norm, ctx_norm = m["normaliser"], m.get("context_normaliser")
     if reused is not None:
         _seed_reused_stages(reused, m, cfg, work)
+    return _Run(data, cfg, work, m, progress, reused, started)
 
-    earlier = [0.0]  # seconds of interrupted runs, so the recorded total counts them
 
-    def run(stage, module, step, iters, lr):
-        r = fit(stage, module, step, iters, lr, work, progress=progress)
-        times[stage], finals[stage] = r.seconds, r.final_metrics
-        earlier[0] += r.earlier_seconds
-        return r
+def _train_context_ae(run: _Run) -> _ContextVectors | None:
+    """The context autoencoder on the context images (parameterised envs; else None)."""
+    data = run.data
+    if not data.has_context:
+        return None
+    ae, acfg, ctx_norm = run.m["context_ae"], run.cfg.context_ae, run.ctx_norm
 
-    # --- context autoencoder -------------------------------------------------------
-    ctx_vec_of_ep = None
-    if data.has_context:
-        ae, acfg = m["context_ae"], cfg.context_ae
+    def step(it):
+        idx = torch.randint(0, len(data.context_images), (acfg.batch_size,)).numpy()
+        return ae.loss(_images(ctx_norm, data.context_images[idx]))
+    run.fit_stage("context_ae", ae, step, acfg.iterations, acfg.lr)
+    with torch.no_grad():
+        vecs = torch.cat([ae(_images(ctx_norm, data.context_images[i:i + 256]))
+                          for i in range(0, len(data.context_images), 256)])
+    return _ContextVectors(vecs, vecs[torch.as_tensor(data.context_index)])
 
-        def ae_step(it):
-            idx = torch.randint(0, len(data.context_images), (acfg.batch_size,)).numpy()
-            return ae.loss(_images(ctx_norm, data.context_images[idx]))
-        run("context_ae", ae, ae_step, acfg.iterations, acfg.lr)
-        with torch.no_grad():
-            ctx_vecs = torch.cat([ae(_images(ctx_norm, data.context_images[i:i + 256]))
-                                  for i in range(0, len(data.context_images), 256)])
-        ctx_vec_of_ep = ctx_vecs[torch.as_tensor(data.context_index)]
 
-    # --- encoder ---------------------------------------------------------------------
-    enc = m["encoder"].to(memory_format=torch.channels_last)
+def _train_encoder(run: _Run, ctx: _ContextVectors | None) -> FitResult:
+    """The encoder (CPC on windows of k + 1 frames, or the beta-VAE on single frames)."""
+    data, cfg, norm, ctx_norm = run.data, run.cfg, run.norm, run.ctx_norm
+    enc = run.m["encoder"].to(memory_format=torch.channels_last)
     ecfg = cfg.encoder if cfg.encoder_kind == "cpc" else cfg.vae
     k = cfg.encoder.k if cfg.encoder_kind == "cpc" else 1
     cpb = cfg.encoder.contexts_per_batch if data.has_context else 1
     bs = ecfg.batch_size if cpb == 1 else max(1, ecfg.batch_size // cpb)
 
-    def enc_step(it):
+    def step(it):
         ep, t, groups = data.sample_windows(bs, k, cpb)
         imgs, acts = data.windows(ep, t, k)
-        c = ctx = None
+        c = ctx_img = None
         if data.has_context:
-            ctx = _u8(np.repeat(data.context_of(ep), k + 1, axis=0))
-            c = ctx_vec_of_ep[torch.as_tensor(ep)]
-        x = encoder_input(norm, _u8(imgs.reshape(-1, *imgs.shape[2:])), ctx_norm, ctx,
+            ctx_img = _u8(np.repeat(data.context_of(ep), k + 1, axis=0))
+            c = ctx.of_episode[torch.as_tensor(ep)]
+        x = encoder_input(norm, _u8(imgs.reshape(-1, *imgs.shape[2:])), ctx_norm, ctx_img,
                           cfg.encoder_context)
         ramp = cfg.encoder.k_h_ramp
         k_h = cfg.encoder.k_h * min(1.0, it / ramp) if ramp > 0 else cfg.encoder.k_h
         g = None if groups is None else torch.as_tensor(groups)
         return enc.loss(x, torch.from_numpy(acts), k_h, g, c)
-    run("encoder", enc, enc_step, ecfg.iterations, ecfg.lr)
+    r = run.fit_stage("encoder", enc, step, ecfg.iterations, ecfg.lr)
     enc.eval()
-    if reused is not None:  # the reused stages' own record, not this run's empty one
-        finals.update(reused.get("final_metrics", {}))
+    if run.reused is not None:  # the reused stages' own record, not this run's empty one
+        run.final_metrics.update(run.reused.get("final_metrics", {}))
+    return r
 
-    # --- latents ---------------------------------------------------------------------
-    lat_path = work / "latents.npy"
+
+def _dataset_latents(run: _Run) -> np.ndarray:
+    """(N, T+1, D) latents of every frame (cached in the work directory); refuses a
+    collapsed encoder."""
+    lat_path = run.work / "latents.npy"
     if lat_path.exists():
         z_all = np.load(lat_path)
     else:
         t0 = time.perf_counter()
-        z_all = encode_dataset(enc, norm, data, ctx_norm, encoder_context=cfg.encoder_context)
-        np.save(work / "latents.tmp.npy", z_all)
-        os.replace(work / "latents.tmp.npy", lat_path)
-        times["encode_dataset"] = time.perf_counter() - t0
+        z_all = encode_dataset(run.m["encoder"], run.norm, run.data, run.ctx_norm,
+                               encoder_context=run.cfg.encoder_context)
+        np.save(run.work / "latents.tmp.npy", z_all)
+        os.replace(run.work / "latents.tmp.npy", lat_path)
+        run.stage_seconds["encode_dataset"] = time.perf_counter() - t0
     if float(z_all.std(axis=(0, 1)).mean()) < 1e-3:
         raise FloatingPointError(
             "the encoder collapsed: all latents are (nearly) equal. Check the data varies, "
             "or raise encoder k_h_ramp / lower the learning rate, then retrain with --overwrite")
-    n, t1, d = z_all.shape
+    return z_all
+
+
+def _transitions(run: _Run, z_all: np.ndarray, ctx: _ContextVectors | None) -> _Transitions:
+    """The heads' training data: every transition and its conditioning input (the context
+    vector, and with ``context_glimpse`` the window read round the agent, whose locator
+    is fitted here)."""
+    data = run.data
+    t1, d = z_all.shape[1:]
     z = torch.from_numpy(z_all[:, :-1].reshape(-1, d))
-    zn = torch.from_numpy(z_all[:, 1:].reshape(-1, d))
+    z_next = torch.from_numpy(z_all[:, 1:].reshape(-1, d))
     a = torch.from_numpy(data.actions.reshape(-1, data.action_dim))
-    c_tr = None
-    if ctx_vec_of_ep is not None:
-        c_tr = ctx_vec_of_ep.repeat_interleave(t1 - 1, 0)
-    steps = (zn - z).numpy()
-    if "glimpse" in m:
-        g_tr, finals["glimpse"] = _glimpse_features(m["glimpse"], data, z_all,
-                                                    cfg.encoder_context)
-        c_tr = torch.cat([c_tr, torch.from_numpy(g_tr)], 1)
+    c = None if ctx is None else ctx.of_episode.repeat_interleave(t1 - 1, 0)
+    if "glimpse" in run.m:
+        g, run.final_metrics["glimpse"] = _glimpse_features(run.m["glimpse"], data, z_all,
+                                                            run.cfg.encoder_context)
+        c = torch.cat([c, torch.from_numpy(g)], 1)
+    return _Transitions(z, z_next, a, c)
 
-    # --- dynamics ensemble ----------------------------------------------------------
-    ens, ncfg = m["ensemble"], cfg.ensemble
-    inp_all = torch.cat([z, a] if c_tr is None else [z, a, c_tr], 1)
 
-    def ens_step(it):
-        idx = torch.randint(0, len(z), (ncfg.n_members, ncfg.batch_size))
-        return ens.loss(inp_all[idx], zn[idx])
-    run("ensemble", ens, ens_step, ncfg.iterations, ncfg.lr)
+def _train_ensemble(run: _Run, tr: _Transitions) -> FitResult:
+    """The dynamics ensemble, each member on its own bootstrap batches."""
+    ens, ncfg = run.m["ensemble"], run.cfg.ensemble
+    inp_all = torch.cat([tr.z, tr.a] if tr.c is None else [tr.z, tr.a, tr.c], 1)
 
-    # --- density ----------------------------------------------------------------------
-    den, dcfg = m["density"], cfg.density
+    def step(it):
+        idx = torch.randint(0, len(tr.z), (ncfg.n_members, ncfg.batch_size))
+        return ens.loss(inp_all[idx], tr.z_next[idx])
+    return run.fit_stage("ensemble", ens, step, ncfg.iterations, ncfg.lr)
+
+
+def _train_density(run: _Run, tr: _Transitions) -> FitResult:
+    """The NCE density, its noise centred on the data's steps with their spread scaled."""
+    den, dcfg = run.m["density"], run.cfg.density
+    steps = (tr.z_next - tr.z).numpy()
     den.step_mean.copy_(torch.from_numpy(steps.mean(0)))
     den.noise_std.copy_(torch.from_numpy(steps.std(0) * dcfg.noise_scale + 1e-6))
 
-    def den_step(it):
-        idx = torch.randint(0, len(z), (dcfg.batch_size,))
-        return den.loss(z[idx], zn[idx], None if c_tr is None else c_tr[idx])
-    run("density", den, den_step, dcfg.iterations, dcfg.lr)
+    def step(it):
+        idx = torch.randint(0, len(tr.z), (dcfg.batch_size,))
+        return den.loss(tr.z[idx], tr.z_next[idx], tr.c_at(idx))
+    return run.fit_stage("density", den, step, dcfg.iterations, dcfg.lr)
 
-    # --- policy -----------------------------------------------------------------------
-    pol, pcfg = m["policy"], cfg.policy
 
-    def pol_step(it):
-        idx = torch.randint(0, len(z), (pcfg.batch_size,))
-        return pol.loss(z[idx], zn[idx], a[idx], None if c_tr is None else c_tr[idx])
-    run("policy", pol, pol_step, pcfg.iterations, pcfg.lr)
+def _train_policy(run: _Run, tr: _Transitions) -> FitResult:
+    """The one-step policy pi(a | z, z_next)."""
+    pol, pcfg = run.m["policy"], run.cfg.policy
 
-    # --- calibration and bundle --------------------------------------------------------
-    action_low = np.full(data.action_dim, -1.0, np.float32)
-    action_high = np.full(data.action_dim, 1.0, np.float32)
+    def step(it):
+        idx = torch.randint(0, len(tr.z), (pcfg.batch_size,))
+        return pol.loss(tr.z[idx], tr.z_next[idx], tr.a[idx], tr.c_at(idx))
+    return run.fit_stage("policy", pol, step, pcfg.iterations, pcfg.lr)
+
+
+def _action_bounds(data: TrainingData) -> tuple[np.ndarray, np.ndarray]:
+    """The dataset's action box (its fingerprint's), else [-1, 1]^A."""
     if data.fingerprint and "action_low" in data.fingerprint:
-        action_low = np.asarray(data.fingerprint["action_low"], np.float32)
-        action_high = np.asarray(data.fingerprint["action_high"], np.float32)
-    model = runtime_from_modules(m, cfg, data.env_id, action_low, action_high, None)
-    if data.has_context:
-        # calibrate each transition under its own context vector
-        cal_parts = []
-        for ci in np.unique(data.context_index):
-            eps = np.flatnonzero(data.context_index == ci)
-            mc = model._replace(context_vector=ctx_vecs[ci].numpy(),
-                                context_image=data.context_images[ci])
-            zz = z_all[eps]
-            cal_parts.append((mc, zz[:, :-1].reshape(-1, d),
-                              data.actions[eps].reshape(-1, data.action_dim),
-                              zz[:, 1:].reshape(-1, d)))
-        calib = _calibrate_contexts(cal_parts, cfg, z_all.reshape(-1, d))
-    else:
-        calib = calibrate(model, z.numpy(), a.numpy(), zn.numpy(), cfg, z_all.reshape(-1, d))
-    model.calibration = calib
-    times["total"] = time.perf_counter() - t_start + earlier[0]
-    write_bundle(out, m, cfg, calib, env_id=data.env_id, action_low=action_low,
-                 action_high=action_high, fingerprint=bundle_fingerprint(data),
-                 stage_seconds=times, final_metrics=finals,
+        return (np.asarray(data.fingerprint["action_low"], np.float32),
+                np.asarray(data.fingerprint["action_high"], np.float32))
+    return (np.full(data.action_dim, -1.0, np.float32),
+            np.full(data.action_dim, 1.0, np.float32))
+
+
+def _calibrate_run(run: _Run, z_all: np.ndarray, tr: _Transitions,
+                   ctx: _ContextVectors | None) -> ModelCalibration:
+    """docs/METHOD.md section 3 on the trained model, each data transition scored under its
+    own context."""
+    data, d = run.data, z_all.shape[2]
+    model = runtime_from_modules(run.m, run.cfg, data.env_id, *_action_bounds(data), None)
+    if ctx is None:
+        return calibrate(model, tr.z.numpy(), tr.a.numpy(), tr.z_next.numpy(), run.cfg,
+                         z_all.reshape(-1, d))
+    parts = []
+    for ci in np.unique(data.context_index):
+        eps = np.flatnonzero(data.context_index == ci)
+        mc = model.with_context_vector(ctx.of_context[ci].numpy(),
+                                       data.context_images[ci])
+        zz = z_all[eps]
+        parts.append((mc, zz[:, :-1].reshape(-1, d),
+                      data.actions[eps].reshape(-1, data.action_dim), zz[:, 1:].reshape(-1, d)))
+    return _calibrate_contexts(parts, run.cfg, z_all.reshape(-1, d))
+
+
+def _write_run(run: _Run, out: Path, calib: ModelCalibration) -> TrainResult:
+    """Write the bundle (config.json last), keep the metrics logs, drop the work dir."""
+    times = run.stage_seconds
+    times["total"] = time.perf_counter() - run.started + run.earlier_seconds
+    action_low, action_high = _action_bounds(run.data)
+    reused = run.reused
+    write_bundle(out, run.m, run.cfg, calib, env_id=run.data.env_id, action_low=action_low,
+                 action_high=action_high, fingerprint=bundle_fingerprint(run.data),
+                 stage_seconds=times, final_metrics=run.final_metrics,
                  same_representation_as=None if reused is None else reused["lineage"])
-    for f in work.glob("*.csv"):
+    for f in run.work.glob("*.csv"):
         (out / "metrics").mkdir(exist_ok=True)
         shutil.copy(f, out / "metrics" / f.name)
-    shutil.rmtree(work)
+    shutil.rmtree(run.work)
     log.info("bundle written to %s (%.0f s)", out, times["total"])
-    return TrainResult(out, times["total"], times, finals, calib)
+    return TrainResult(out, times["total"], times, run.final_metrics, calib)
 
 
 #: an interrupted run's copy of the representation it reuses (in ``OUT/.work``)
@@ -374,9 +475,9 @@ def _seed_reused_stages(reused: dict, m: dict, cfg: TrainCfg, work: Path) -> Non
             m[stage].load_state_dict(reused["state"][stage])
 
 
-#: a glimpse locator worse than this (pixels rms) gets a warning: on BlockParam8's
-#: layout-free latent it is 0.84 px, on BlockParam's stacked-input latent 2.4 px
-#: (examples/context_dynamics_probe.py)
+#: a glimpse locator worse than this (pixels rms) gets a warning: it lies between what a
+#: latent that is a linear image of the agent's position gives and what one that differs
+#: per layout gives (docs/MODELS.md, "BlockParam8")
 GLIMPSE_LOCATOR_WARN_PX = 2.0
 
 

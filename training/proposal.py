@@ -46,7 +46,7 @@ from training.companions import (
 )
 from training.config import ProposalCfg
 from training.data import TrainingData
-from training.fit import fit
+from training.fit import fit, torch_threads
 from training.nets import MLP
 from training.runtime import NumpyMLP
 
@@ -227,27 +227,30 @@ def train_proposal(data: TrainingData, bundle_dir: str | Path, cfg: ProposalCfg,
                    seed: int = 0, progress: bool = True, overwrite: bool = False,
                    threads: int | None = None) -> CompanionResult:
     """Fit the action proposal on the latents of the bundle at ``bundle_dir`` and save it
-    to ``<bundle>/proposal``; resumes an interrupted run."""
-    t0 = time.perf_counter()
-    model, parent_sha = parent_bundle(bundle_dir, data)
-    out = proposal_dir(bundle_dir)
-    work = start_companion(out, KIND, "action proposal", cfg, seed, data, parent_sha,
-                           overwrite, threads)
-    z_all, c_ep = dataset_latents(model, data, work)
-    torch.manual_seed(seed)
-    ctx_dim = 0 if c_ep is None else c_ep.shape[1]
-    nets = ProposalNets(model.latent_dim, data.action_dim, ctx_dim, cfg)
-    low, high = model.action_low, model.action_high
-    u_all = 2.0 * (data.actions - low) / (high - low) - 1.0
-    z, u = torch.from_numpy(z_all), torch.from_numpy(u_all.astype(np.float32))
-    c = None if c_ep is None else torch.from_numpy(c_ep)
+    to ``<bundle>/proposal``; resumes an interrupted run. Seeds torch's global generator
+    with ``seed``; ``threads``: torch's thread count while training (restored afterwards;
+    None: as it is)."""
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        model, parent_sha = parent_bundle(bundle_dir, data)
+        out = proposal_dir(bundle_dir)
+        work = start_companion(out, KIND, "action proposal", cfg, seed, data, parent_sha,
+                               overwrite)
+        z_all, c_ep = dataset_latents(model, data, work)
+        torch.manual_seed(seed)
+        ctx_dim = 0 if c_ep is None else c_ep.shape[1]
+        nets = ProposalNets(model.latent_dim, data.action_dim, ctx_dim, cfg)
+        low, high = model.action_low, model.action_high
+        u_all = 2.0 * (data.actions - low) / (high - low) - 1.0
+        z, u = torch.from_numpy(z_all), torch.from_numpy(u_all.astype(np.float32))
+        c = None if c_ep is None else torch.from_numpy(c_ep)
 
-    def step(it):
-        ep, t, tg = data.sample_goals(cfg.batch_size)
-        return nets.loss(z[ep, t], z[ep, tg], u[ep, t], None if c is None else c[ep])
-    r = fit(KIND, nets, step, cfg.iterations, cfg.lr, work, progress=progress)
-    return finish_companion(out, work, nets, PROPOSAL_FORMAT, cfg, seed, model, parent_sha,
-                            data, r, t0, latent_dim=model.latent_dim, context_dim=ctx_dim)
+        def step(it):
+            ep, t, tg = data.sample_goals(cfg.batch_size)
+            return nets.loss(z[ep, t], z[ep, tg], u[ep, t], None if c is None else c[ep])
+        r = fit(KIND, nets, step, cfg.iterations, cfg.lr, work, progress=progress)
+        return finish_companion(out, work, nets, PROPOSAL_FORMAT, cfg, seed, model, parent_sha,
+                                data, r, t0, latent_dim=model.latent_dim, context_dim=ctx_dim)
 
 
 def load_proposal(bundle_dir: str | Path, parent: dict):

@@ -207,6 +207,12 @@ class TrainedLatentModel:
             c = self._ctx_ae(self._ctx_norm(torch.from_numpy(img))).numpy()[0]
         return self._replace(context_vector=c.astype(np.float32), context_image=img[0])
 
+    def with_context_vector(self, context_vector: np.ndarray,
+                            context_image: np.ndarray) -> "TrainedLatentModel":
+        """The model bound to ``context_image`` whose context-AE vector is already known
+        (training's, from the torch context AE), so it is not computed again."""
+        return self._replace(context_vector=context_vector, context_image=context_image)
+
     def single_member(self, member: int = 0) -> "TrainedLatentModel":
         """The same model with one dynamics member (appendix D.3 ablation)."""
         return self._replace(member_subset=(member,))
@@ -328,8 +334,8 @@ class TrainedLatentModel:
         """``predict(z, a)`` and, from the same forward pass, the VJP of its ensemble mean:
         ``(out (M, B, D), vjp)`` with ``vjp(g (B, D)) -> (gz (B, D), ga (B, A))`` equal to
         ``predict_mean_vjp(z, a, g)``. Collocation's loop needs both at every iteration;
-        one pass instead of two (and one glimpse read): 1.2-1.3x per query
-        (benchmarks/collocation_speed.py)."""
+        one pass instead of two (and one glimpse read); what that saves a query:
+        docs/BASELINES.md (``benchmarks/collocation_speed.py``)."""
         z, a = self._dynamics_inputs(z, a)
         offsets, slopes = self._ensemble.forward_for_vjp(self._with_c(z, a))
         out = self._next_latents(offsets, z)

@@ -17,7 +17,7 @@ import numpy as np
 
 from elast_ompl.baselines.rollout import predict_mean, rollout_mean
 from elast_ompl.planner.actions import noise_dim, proposal_of
-from elast_ompl.planner.cfg import ACTION_SAMPLERS
+from elast_ompl.planner.cfg import ACTION_SAMPLERS, resolve_goal_radius
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.protocols import Calibration, LatentModel
@@ -133,7 +133,7 @@ def cem_plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,
     latents = rollout_mean(model, z_start, actions[None])[0]
     dist = np.linalg.norm(latents - z_goal, axis=1)
     cal = Calibration.from_any(model.calibration)
-    radius = cfg.goal_radius if cfg.goal_radius is not None else cal.r_neigh
+    radius = resolve_goal_radius(cfg.goal_radius, cal.d_avg)
     exact = bool(dist.min() <= radius)
     return PlanResult(
         status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE, latents=latents,

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from elast_ompl.baselines.rollout import predict_mean, predict_mean_and_vjp, rollout_mean
+from elast_ompl.planner.cfg import resolve_goal_radius
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.protocols import Calibration, LatentModel
@@ -153,7 +154,7 @@ def collocation_plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray
     actions = np.clip(u, low, high).astype(np.float32)
     latents = rollout_mean(model, z0, actions[None])[0]
     dist = np.linalg.norm(latents - zg, axis=1)
-    radius = cfg.goal_radius if cfg.goal_radius is not None else cal.r_neigh
+    radius = resolve_goal_radius(cfg.goal_radius, cal.d_avg)
     exact = bool(dist.min() <= radius)
     msg = (f"dynamics residual of the optimised latents: mean {residual.mean() / cal.d_avg:.2f}"
            f" d_avg, max {residual.max() / cal.d_avg:.2f} d_avg")

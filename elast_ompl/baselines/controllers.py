@@ -124,7 +124,8 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
                          initial_observation: np.ndarray | None = None,
                          reset_options: dict | None = None) -> EpisodeResult:
     """One episode of a baseline controller (see the module docstring); ``cfg`` gives
-    n_max, the reset seed and keep_observations (its planner fields are not used)."""
+    the step limit (``MPCCfg.step_limit``), the reset seed and keep_observations (its planner
+    fields are not used)."""
     cfg = cfg if cfg is not None else MPCCfg()
     check_image(goal_image, "goal_image")
     if context_image is not None:
@@ -145,9 +146,10 @@ def run_baseline_episode(env, model: LatentModel, goal_image: np.ndarray, contro
                         planner=controller.name)
     traj = Trajectory(model, obs, cfg.keep_observations)
     plan, pos = None, 0
+    n_max = cfg.step_limit(env)
     end_reason = "success" if res.success else ""
     while not end_reason:
-        if res.steps >= cfg.n_max:
+        if res.steps >= n_max:
             end_reason = "n_max"
             break
         if planning:

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 from elast_ompl.protocols import R_DISCARD_SCALE, R_NEIGH_SCALE
 
-__all__ = ["ACTION_SAMPLERS", "PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults"]
+__all__ = ["ACTION_SAMPLERS", "PLANNER_DEFAULTS", "ElastCfg", "EnvDefaults", "env_defaults",
+           "resolve_goal_radius"]
 
 TAU_T_CHOICES = (1, 2, 3, 5)
 TAU_E_CHOICES = (95, 98, 99)
@@ -49,10 +50,11 @@ class ElastCfg:
             cannot leave the densest part of the data. Too large: the tree wanders where the
             dynamics model is guessing.
         goal_radius: a node this close (latent Euclidean) to z_goal may connect to it.
-            None means r_neigh (docs/METHOD.md section 3). Under OMPL the goal's threshold
-            (set from this value by ``build_problem``) is the radius used. Too large: the
-            last edge is a long jump that the policy cannot execute (it is still density-
-            and variance-checked). Too small: exact solutions become rare.
+            None means r_neigh (docs/METHOD.md section 3; ``resolve_goal_radius``). Under
+            OMPL the goal's threshold (set from this value by ``build_problem``) is the
+            radius used. Too large: the last edge is a long jump that the policy cannot
+            execute (it is still density- and variance-checked). Too small: exact solutions
+            become rare.
         r_neigh_scale: r_neigh = r_neigh_scale * d_avg (Table 3: 1.5). The radius for
             choose-parent, rewiring and the sparse-selection neighbour count. Too large:
             long edges the policy executes poorly, and more edge checks per node. Too small:
@@ -79,8 +81,7 @@ class ElastCfg:
             inserted earlier in the same batch), choose-parent and rewiring themselves are
             sequential and exact. batch_size=1 is the unbatched algorithm. Too large: the
             tree grows in coarser steps and a time limit is checked less often. Too small:
-            per-call overhead dominates (docs/SPEED.md "Prototype measurements": 53 us for
-            one sample, 2 us a sample in batches of 64).
+            per-call overhead dominates (docs/SPEED.md, "Prototype measurements").
         use_rejection: False is the "no rejection" ablation (D.2): no density or variance
             test on expansions or edges. States outside the latent bounds are still
             rejected (they are not in the OMPL state space).
@@ -127,7 +128,9 @@ class ElastCfg:
             paths take long latent detours that save a step.
         seed: seed of the planner's own random generator. Same seed, same model and same
             number of completed iterations: the same plan. The stock planners built by
-            name in a LatentProblem are seeded from it too (``seed_ompl``).
+            name in a LatentProblem are seeded from it on request (``reseed_ompl`` of
+            ``plan_with``/``build_problem``/``LatentProblem.set_planner``; the MPC loop's
+            ``MPCCfg.reseed_ompl``, on by default).
     """
 
     n_iter: int = 5000
@@ -227,6 +230,15 @@ class ElastCfg:
                       "action_sampler": d.action_sampler, **overrides})
 
 
+def resolve_goal_radius(goal_radius: float | None, d_avg: float,
+                        r_neigh_scale: float = R_NEIGH_SCALE) -> float:
+    """A planner's goal radius: ``goal_radius`` where one is set, else r_neigh
+    (``r_neigh_scale`` d_avg, Table 3's 1.5 by default): the latent distance within which a
+    path counts as reaching z_goal. ELAST's search, the OMPL problem's goal threshold (the
+    stock planners'), CEM and collocation all take it from here."""
+    return float(goal_radius) if goal_radius is not None else r_neigh_scale * float(d_avg)
+
+
 @dataclass(frozen=True)
 class EnvDefaults:
     """Per-environment planning numbers from the appendix.
@@ -234,7 +246,6 @@ class EnvDefaults:
     Attributes:
         n_iter: planner iterations per query (A.1.2, Table 3).
         n_replan: MPC steps between replans (A.1.2).
-        n_max: environment steps before an episode fails (Table 6).
         feedback: the MPC loop's execution feedback is on by default (``MPCCfg.feedback``;
             ours, not the appendix's: where the model cannot know the whole scene).
         duration: (min, max) model steps an expansion holds its action
@@ -247,7 +258,6 @@ class EnvDefaults:
 
     n_iter: int
     n_replan: int
-    n_max: int
     feedback: bool = False
     duration: tuple[int, int] = (1, 1)
     step_cost: float = 0.0
@@ -255,39 +265,38 @@ class EnvDefaults:
     action_sampler: str = "uniform"
 
 
-# Appendix A.1.2 (n_iter, n_replan) and Table 6 (n_max). BlockParam8 is the D.7 variant of
-# BlockParam; the appendix gives it no numbers of its own, so it takes BlockParam's n_iter
-# and n_replan, and the 100 steps of its environment's limit: its 4x4 box with start and goal
-# at least 3 apart needs more steps than BlockParam's 50 (its test cases are sampled to be
-# solvable within that limit).
+# Appendix A.1.2 (n_iter, n_replan). Table 6's step limits belong to the environments
+# (``envs.STEP_LIMITS``); an episode takes its environment's (``MPCCfg.step_limit``).
+# BlockParam8 is the D.7 variant of BlockParam; the appendix gives it no numbers of its own,
+# so it takes BlockParam's n_iter and n_replan.
 PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
-    "BlockS": EnvDefaults(n_iter=10000, n_replan=50, n_max=100),
+    "BlockS": EnvDefaults(n_iter=10000, n_replan=50),
     # BlockAsym: 10000, not the appendix's 5000 (docs/PLANNER.md): the route around the
     # central block is as long as BlockS-hard's, and at 5000 no plan of 50 hard cases
     # reached the goal (case 0: approximate, 5 latent units short; exact at 10000)
-    "BlockAsym": EnvDefaults(n_iter=10000, n_replan=25, n_max=100),
+    "BlockAsym": EnvDefaults(n_iter=10000, n_replan=25),
     # BlockParam and BlockParam8: execution feedback on (docs/PLANNER.md, "Execution
     # feedback"): their obstacles change every episode and the model reads them only through
     # the context, so where it gets one wrong (BlockParam8: an obstacle the 16-d context
     # vector does not show; BlockParam seed 2: the wall's end taken as passable) every replan
     # repeats the push into it. The fixed-scene tasks keep the paper's loop.
-    "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50, feedback=True),
-    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, n_max=100, feedback=True),
+    "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
+    "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
     # PlanarArm: execution feedback on, like the other tasks whose obstacles change every
-    # episode; chosen on validation cases (docs/PLANNER.md: 9 of 20 with it, 1 without)
-    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, n_max=75, feedback=True),
-    "Reach": EnvDefaults(n_iter=7500, n_replan=25, n_max=150),
-    "Button": EnvDefaults(n_iter=7500, n_replan=50, n_max=75),
+    # episode; chosen on validation cases (docs/PLANNER.md, "Defaults checked on validation
+    # cases")
+    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
+    "Reach": EnvDefaults(n_iter=7500, n_replan=25),
+    "Button": EnvDefaults(n_iter=7500, n_replan=50),
     # Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the goal-conditioned action
-    # proposal, the plan's own actions executed and a replan every 25 steps (appendix: 50):
-    # 14 of 20 validation cases (case seeds 1000-1019) against 0 of 20 with the paper's
-    # settings (docs/PLANNER.md, "Held expansions, step cost, and executing the plan's
-    # actions")
-    "Drawer": EnvDefaults(n_iter=10000, n_replan=25, n_max=75, duration=(3, 3), step_cost=1.0,
+    # proposal, the plan's own actions executed and a replan every 25 steps (appendix: 50),
+    # chosen on validation cases (docs/PLANNER.md, "Held expansions, step cost, and
+    # executing the plan's actions")
+    "Drawer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
                           executor="plan", action_sampler="learned_goal"),
-    "Hammer": EnvDefaults(n_iter=500, n_replan=3, n_max=75),
-    "Cable": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
-    "CableParam": EnvDefaults(n_iter=5000, n_replan=25, n_max=50),
+    "Hammer": EnvDefaults(n_iter=500, n_replan=3),
+    "Cable": EnvDefaults(n_iter=5000, n_replan=25),
+    "CableParam": EnvDefaults(n_iter=5000, n_replan=25),
 }
 
 

@@ -10,11 +10,11 @@ Two regimes, chosen by the number of indexed points N:
   screen a superset: candidates within the radius plus the band are then measured exactly
   (float32 differences, the same formula as the grid). For ``query_discard`` a query
   whose screened distance is below r_close minus the band is certainly within r_close of a
-  point and needs no exact work at all; only the others (in ELAST about 1 in 8: most
-  candidates are discarded) get exact neighbour lists. Cost: one (Q, D+1) x (D+1, N)
-  product and its row maxima; no Python per point, no index maintenance beyond writing
-  the new columns. It beats the grid's per-query setup (about 30 numpy calls) on the
-  trees ELAST grows (BlockS: 460 nodes at 5k iterations, 1570 at 50k).
+  point and needs no exact work at all; only the others (few in ELAST: most candidates
+  are discarded) get exact neighbour lists. Cost: one (Q, D+1) x (D+1, N) product and its
+  row maxima; no Python per point, no index maintenance beyond writing the new columns. It
+  beats the grid's per-query setup (tens of numpy calls) on the trees ELAST grows (their
+  sizes, and what each part costs: docs/SPEED.md, "Where the time goes").
 * N >= ``min_fit``: a hash grid (cell = r_neigh) on a projection onto the tree's principal
   axes, refitted whenever the tree has doubled since the last fit; P counts the axes along
   which the tree spans at least 3 cells (at least 2, at most ``index_dims``). An orthonormal
@@ -28,7 +28,7 @@ Two regimes, chosen by the number of indexed points N:
 Both regimes return the same pairs (exact distances, the same float32 formula), sorted by
 (query, point index). BLAS: the dense product is split into pieces of at most
 ``_BLAS_SINGLE_MNK`` multiply-adds, OpenBLAS's single-thread size, unless BLAS is known to
-run one thread (a 2-thread sgemm on a busy 2-core machine can cost 100x more, DESIGN.md).
+run one thread (a threaded sgemm of these sizes on a busy machine is far slower: docs/SPEED.md).
 """
 
 from __future__ import annotations
@@ -221,7 +221,7 @@ class RadiusIndex:
         self._fitted_n = n
 
     def _project(self, pts: np.ndarray) -> np.ndarray:
-        # einsum, not BLAS: a multi-threaded sgemm on a busy 2-core machine costs 100x more
+        # einsum, not BLAS: a multi-threaded sgemm on a busy machine is far slower (docs/SPEED.md)
         return np.einsum("ij,jk->ik", pts, self._w)
 
     def _cells_of(self, proj: np.ndarray) -> np.ndarray:

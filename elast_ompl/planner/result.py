@@ -9,7 +9,14 @@ import numpy as np
 
 from elast_ompl.planner.tree import EdgeKind, TreeSnapshot
 
-__all__ = ["PlanResult", "PlanStatus"]
+__all__ = ["REPLAY_ATOL", "TRIVIAL_MESSAGE", "PlanResult", "PlanStatus"]
+
+#: a propagated edge replays to within this latent distance (``PlanResult.replay_error``):
+#: the ensemble mean of a batched prediction and of a re-prediction differ by float32
+#: round-off only (about 1e-7 measured, elast.py); what "replays exactly" means in the tests
+REPLAY_ATOL = 1e-5
+#: the message of the plan for a start that already is the goal (``PlanResult.trivial_plan``)
+TRIVIAL_MESSAGE = "start equals goal: trivial plan with no actions"
 
 
 class PlanStatus(str, Enum):
@@ -80,6 +87,21 @@ class PlanResult:
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", PlanStatus(self.status))
         object.__setattr__(self, "exact", self.status is PlanStatus.EXACT)
+
+    @classmethod
+    def trivial_plan(cls, z_start: np.ndarray, action_dim: int, planner: str,
+                     goal_distance: float = 0.0, **counts) -> PlanResult:
+        """The answer to a query whose start already is the goal (within
+        ``planner.search.SAME_STATE_ATOL``), for every planner alike: exact, the start
+        alone, no actions; ``counts`` are further fields (``n_nodes`` defaults to 1,
+        ``n_iter_done`` to 0)."""
+        counts.setdefault("n_nodes", 1)
+        counts.setdefault("n_iter_done", 0)
+        return cls(status=PlanStatus.EXACT,
+                   latents=np.asarray(z_start, np.float32).reshape(1, -1).copy(),
+                   actions=np.zeros((0, int(action_dim)), np.float32),
+                   edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=goal_distance,
+                   planner=planner, trivial=True, message=TRIVIAL_MESSAGE, **counts)
 
     @property
     def solved(self) -> bool:

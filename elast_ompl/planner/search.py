@@ -42,7 +42,7 @@ from collections.abc import Callable
 import numpy as np
 
 from elast_ompl.planner.actions import ProposalControls
-from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.cfg import ElastCfg, resolve_goal_radius
 from elast_ompl.planner.neighbors import RadiusIndex, c_einsum, nonzero2
 from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.rewire import choose_parent, rewire, screen_masks
@@ -135,8 +135,8 @@ class ElastSearch:
         self.r_discard = cfg.r_discard_scale * d_avg
         # what one model step adds to an edge's cost, on top of its latent length
         self.step_pen = float(cfg.step_cost) * d_avg
-        radius = goal_radius if goal_radius is not None else cfg.goal_radius
-        self.goal_radius = float(radius) if radius is not None else self.r_neigh
+        self.goal_radius = resolve_goal_radius(
+            goal_radius if goal_radius is not None else cfg.goal_radius, d_avg, cfg.r_neigh_scale)
         self.eps = 1e-7 * self.r_neigh  # a cost must drop by more than this to count
         self.rng = np.random.default_rng(cfg.seed)
         # held expansions: each holds its action for a duration in [min, max] model steps
@@ -545,12 +545,8 @@ class ElastSearch:
             "n_edge_checks": self.n_edge_checks, "time_s": self.time_s, "planner": "elast",
             "tree": tree.snapshot(self.selector.count)}
         if self.trivial:
-            return PlanResult(
-                status=PlanStatus.EXACT, latents=self.z_start[None].copy(),
-                actions=np.zeros((0, self.action_dim), np.float32),
-                edge_kinds=np.zeros(0, np.int8), cost=0.0, goal_distance=self.lower_bound,
-                trivial=True, message="start equals goal: trivial plan with no actions",
-                **common)
+            return PlanResult.trivial_plan(self.z_start, self.action_dim,
+                                           goal_distance=self.lower_bound, **common)
         gi, total = self.best_goal()
         if gi >= 0:
             node = self.goal_nodes[gi]
@@ -577,15 +573,9 @@ class ElastSearch:
         actions = np.ascontiguousarray(actions, np.float32)
         res = PlanResult(status=status, latents=latents, actions=actions, edge_kinds=kinds,
                          cost=cost, goal_distance=gdist, message=msg,
-                         replay_error=self.replay_error(latents, actions), **common)
+                         replay_error=self.checker.replay_error(latents, actions), **common)
         log.debug("%s", res.summary())
         return res
-
-    def replay_error(self, latents: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        if actions.shape[0] == 0:
-            return np.zeros(0, np.float32)
-        mean, _ = self.checker.predict(latents[:-1], actions)
-        return np.linalg.norm(mean - latents[1:], axis=1).astype(np.float32)
 
 
 def plan(model: LatentModel, z_start: np.ndarray, z_goal: np.ndarray,

@@ -122,6 +122,16 @@ class TransitionChecker:
         var = np.einsum("mbd,mbd->b", dev, dev) * np.float32(1.0 / (self.n_members * self.dim))
         return mean, var
 
+    def replay_error(self, latents: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """How far each step of a path misses when replayed: latents (L, D), actions
+        (L-1, A) -> (L-1,) float32 distances between the ensemble-mean prediction of
+        (latents[i], actions[i]) and latents[i+1] (``PlanResult.replay_error``; 0 up to
+        float round-off for propagated edges, ``REPLAY_ATOL``)."""
+        if actions.shape[0] == 0:
+            return np.zeros(0, np.float32)
+        mean, _ = self.predict(latents[:-1], actions)
+        return np.linalg.norm(mean - latents[1:], axis=1).astype(np.float32)
+
     def log_density(self, z: np.ndarray, z_next: np.ndarray) -> np.ndarray:
         return _check("log_density", self.model.log_density(z, z_next), (z.shape[0],))
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -24,7 +25,6 @@ pytestmark = pytest.mark.pybullet
 
 NAMES = list(envs.ENV_IDS)
 CONTEXT_DIMS = {"BlockS": 0, "BlockAsym": 0, "BlockParam": 1, "BlockParam8": 40}
-STEP_LIMITS = {"BlockS": 100, "BlockAsym": 100, "BlockParam": 50, "BlockParam8": 100}
 
 
 @pytest.fixture(params=NAMES)
@@ -40,7 +40,7 @@ def env(name):
 
 
 def test_registered_ids_and_resolution():
-    assert_registered(envs.ENV_IDS, STEP_LIMITS)
+    assert_registered(envs.ENV_IDS, envs.STEP_LIMITS)
     for short, env_id in envs.ENV_IDS.items():
         assert envs.resolve_env_id(short) == env_id
         assert envs.resolve_env_id(short.upper()) == env_id
@@ -69,7 +69,7 @@ def test_check_env(env):
 
 def test_spaces_info_and_limits(env, name):
     u = env.unwrapped
-    _, info = assert_image_spaces(env, 2, STEP_LIMITS[name], 2 + CONTEXT_DIMS[name])
+    _, info = assert_image_spaces(env, 2, envs.STEP_LIMITS[name], 2 + CONTEXT_DIMS[name])
     if CONTEXT_DIMS[name]:
         np.testing.assert_array_equal(info["state"][2:], u.context)
 
@@ -150,11 +150,17 @@ def test_envs_never_imports_torch_ompl_or_sibling_packages():
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 
-def test_step_limits_agree_with_the_classes():
-    """envs.STEP_LIMITS registers Table 6's limits without importing the simulators; each
-    class's default_max_steps says the same."""
+def test_step_limits_are_table_6_and_every_class_reads_them():
+    """envs.STEP_LIMITS holds Table 6's limits (BlockParam8's 100 is ours: appendix D.7 gives
+    none), registered without importing the simulators; each class's default_max_steps and
+    the gymnasium registration read them there."""
     import importlib
+    assert envs.STEP_LIMITS == {
+        "BlockS": 100, "BlockAsym": 100, "BlockParam": 50, "BlockParam8": 100, "PlanarArm": 75,
+        "Reach": 150, "Button": 75, "Drawer": 75, "Hammer": 75, "Cable": 50, "CableParam": 50}
     for short, ep in envs.ENTRY_POINTS.items():
+        env_id = envs.resolve_env_id(short)
+        assert gym.registry[env_id].max_episode_steps == envs.STEP_LIMITS[short], short
         module, cls = ep.split(":")
         try:
             klass = getattr(importlib.import_module(module), cls)

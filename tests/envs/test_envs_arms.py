@@ -29,7 +29,6 @@ pytestmark = pytest.mark.pybullet
 
 NAMES = ["PlanarArm", "Reach"]
 STATE_DIMS = {"PlanarArm": 2 + 9, "Reach": 2}
-STEP_LIMITS = {"PlanarArm": 75, "Reach": 150}
 PENETRATION_TOL = {"PlanarArm": 0.02, "Reach": 0.002}  # about two substeps of motion
 
 
@@ -56,7 +55,7 @@ def _straight_success(env: gym.Env, task: envs.Task, patience: int = 5) -> bool:
 # -- the gymnasium surface -------------------------------------------------------------------
 def test_registered_with_appendix_sizes():
     assert envs.ARM_IDS == {"PlanarArm": "elast/PlanarArm-v0", "Reach": "elast/Reach-v0"}
-    assert_registered(envs.ARM_IDS, STEP_LIMITS)  # Table 6
+    assert_registered(envs.ARM_IDS, envs.STEP_LIMITS)
     arm, reach = DEFAULT_COLLECT["elast/PlanarArm-v0"], DEFAULT_COLLECT["elast/Reach-v0"]
     assert (arm.episodes, arm.per_context, arm.horizon) == (300 * 20, 20, 25)  # Table 5
     assert (reach.episodes, reach.per_context, reach.horizon) == (1000, None, 50)  # Table 4
@@ -71,7 +70,7 @@ def test_check_env(made, name):
 def test_spaces_info_and_limits(made, name):
     env = made[name]
     u = env.unwrapped
-    _, info = assert_image_spaces(env, 2, STEP_LIMITS[name], STATE_DIMS[name])
+    _, info = assert_image_spaces(env, 2, envs.STEP_LIMITS[name], STATE_DIMS[name])
     if name == "PlanarArm":
         assert u.state_names[:2] == ("q1", "q2")
         np.testing.assert_array_equal(info["state"][2:], u.context)
@@ -269,7 +268,7 @@ def test_free_motion_is_the_commanded_velocity(name, start):
     try:
         env.reset(options={"start": np.array(start), "goal": np.array(start)})
         for a in ([1, 0], [0, -1], [0.5, 0.5], [-1, 1]):
-            before = u.block_position
+            before = u.position
             _, _, _, _, info = u.step(np.array(a, np.float32))
             np.testing.assert_allclose(info["state"][:2] - before, np.array(a) * u.cfg.max_step,
                                        atol=0.01 * u.cfg.max_step + 1e-4)

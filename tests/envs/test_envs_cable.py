@@ -48,7 +48,7 @@ def _pixel(xy: np.ndarray, half: float, size: int) -> tuple[np.ndarray, np.ndarr
 
 # -- the gymnasium surface -------------------------------------------------------------------
 def test_registered_lazily_with_appendix_sizes():
-    assert_registered(envs.CABLE_IDS, {n: 50 for n in NAMES}, ("mujoco",))  # Table 6
+    assert_registered(envs.CABLE_IDS, envs.STEP_LIMITS, ("mujoco",))
     cable, param = DEFAULT_COLLECT["elast/Cable-v0"], DEFAULT_COLLECT["elast/CableParam-v0"]
     assert (cable.episodes, cable.per_context, cable.horizon) == (2000, None, 25)  # Table 4
     assert (param.episodes, param.per_context, param.horizon) == (450 * 40, 40, 20)  # Table 5
@@ -67,7 +67,7 @@ def test_check_env(made, name):
 def test_spaces_state_and_images(made, tasks, name):
     env = made[name]
     u = env.unwrapped
-    assert_image_spaces(env, 2, 50, STATE_DIMS[name])
+    assert_image_spaces(env, 2, envs.STEP_LIMITS[name], STATE_DIMS[name])
     task = tasks[name][0]
     assert isinstance(task, CableTask) and task.start.shape == (STATE_DIMS[name],)
     obs, info = env.reset(options={"task": task})

@@ -31,7 +31,7 @@ def tasks(made):
 
 
 def test_registered_lazily_and_resolved():
-    checks.assert_registered(envs.METAWORLD_IDS, {n: 75 for n in NAMES}, ("mujoco", "metaworld"))
+    checks.assert_registered(envs.METAWORLD_IDS, envs.STEP_LIMITS, ("mujoco", "metaworld"))
 
 
 def test_missing_simulator_says_what_to_install():
@@ -133,6 +133,32 @@ def test_data_policy_moves_the_objects(made, name):
         u.render_image = render
     m = ENVS[name].object_motion(states)
     assert min(m.moved.values()) >= (0.1 if name == "Hammer" else 0.25), m
+
+
+def test_start_share_records_episodes_from_the_start_box(made):
+    """Button's data policy records 40 % of its episodes from the start itself (no warmup);
+    with a share of 1 every episode starts in the start box, and the resolved policy is in
+    the env's config (so datasets record it)."""
+    import dataclasses
+
+    from envs.metaworld_tasks import DataPolicyCfg
+    u = made["Button"].unwrapped
+    assert u.cfg.data_policy == DataPolicyCfg(start_share=0.4)
+    assert made["Drawer"].unwrapped.cfg.data_policy.start_share == 0.0
+    render, cfg = u.render_image, u.cfg
+    u.render_image = lambda: np.zeros((64, 64, 3), np.uint8)
+    lo, hi = (np.asarray(b) for b in u.hand_box)
+    try:
+        u.cfg = dataclasses.replace(cfg, data_policy=DataPolicyCfg(start_share=1.0))
+        rng = np.random.default_rng(5)
+        firsts = np.stack([u.collect_episode(rng, 2)[2][0, :3] for _ in range(6)])
+        u.cfg = dataclasses.replace(cfg, data_policy=DataPolicyCfg(start_share=0.0))
+        rng = np.random.default_rng(5)
+        warm = np.stack([u.collect_episode(rng, 2)[2][0, :3] for _ in range(6)])
+    finally:
+        u.render_image, u.cfg = render, cfg
+    assert np.all((firsts >= lo - 0.01) & (firsts <= hi + 0.01)), firsts
+    assert not np.all((warm >= lo - 0.01) & (warm <= hi + 0.01)), warm
 
 
 def test_collect_and_load_dataset(tmp_path):

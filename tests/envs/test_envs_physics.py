@@ -39,7 +39,7 @@ def test_block_never_enters_walls_or_leaves_workspace(name):
             worst_pen = max(worst_pen, penetration(pts, u._scene.obstacles, u.cfg.block_half).max())
             worst_out = max(worst_out, bounds_violation(pts, u.cfg.half_size,
                                                         u.cfg.block_half).max())
-        link = p.getLinkState(u._block_id, 1, physicsClientId=u._client)
+        link = p.getLinkState(u._body_id, 1, physicsClientId=u._client)
     finally:
         env.close()
     assert n >= 3000

@@ -1,4 +1,4 @@
-"""Each report figure (elast_cli.report_figures) builds from small inputs on the shipped
+"""Each report figure (elast_cli.report.figures) builds from small inputs on the shipped
 BlockS model: a non-blank PNG comes out."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from elast_cli import report_figures as rf
+from elast_cli.report import figures as rf
 
 ROOT = Path(__file__).resolve().parents[2]
 

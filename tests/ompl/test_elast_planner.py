@@ -9,7 +9,7 @@ from ompl import control as oc
 
 from elast_ompl.planner.cfg import ElastCfg
 from elast_ompl.planner.elast import ELAST
-from elast_ompl.planner.result import PlanStatus
+from elast_ompl.planner.result import REPLAY_ATOL, PlanStatus
 from elast_ompl.planner.search import plan
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.problem import build_problem
@@ -102,7 +102,7 @@ def test_rewired_edges_are_reported(fake, query):
         assert res.replay_error.shape == (len(res.actions),)
         # the fake's policy is its exact inverse dynamics, so even policy edges replay to
         # float32 round-off; OMPL's check() compares at float epsilon and may still say no
-        assert np.all(res.replay_error < 1e-5)
+        assert np.all(res.replay_error < REPLAY_ATOL)
         assert isinstance(prob.ss.getSolutionPath().check(), bool)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.result import REPLAY_ATOL
 from elast_ompl.problem import build_problem, plan_with, stock_budget
 from elast_ompl.testing import SlowStartModel
 
@@ -23,11 +24,11 @@ def test_the_stock_budget_is_elast_s_model_steps():
 @pytest.mark.parametrize("name", ["rrt", "kpiece1"])
 def test_stock_planners_hold_controls_and_return_every_step(slow, name):
     cfg = ElastCfg(n_iter=3000, min_duration=3, max_duration=3)
-    res = plan_with(name, slow, *slow.query(), cfg)
+    res = plan_with(name, slow, *slow.query(), cfg, reseed_ompl=True)
     assert res.solved, res.summary()
     assert res.latents.shape == (len(res.actions) + 1, slow.latent_dim)
     # interpolated: each state is one model step from the one before
-    assert np.all(res.replay_error < 1e-4)
+    assert np.all(res.replay_error < REPLAY_ATOL)
     assert res.n_iter_done <= stock_budget(cfg) + cfg.max_duration
     with build_problem(slow, *slow.query(), cfg) as prob:
         assert (prob.si.getMinControlDuration(), prob.si.getMaxControlDuration()) == (3, 3)

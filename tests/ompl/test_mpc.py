@@ -90,7 +90,22 @@ def test_nan_model_raises_clearly():
 
 def test_for_env_defaults():
     cfg = MPCCfg.for_env("Hammer")
-    assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (3, 75, 500)
+    assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (3, None, 500)
+
+
+def test_the_step_limit_is_n_max_or_the_environments_own():
+    """``for_env`` leaves n_max None: an episode then takes its environment's limit
+    (gymnasium's spec, else ``unwrapped.max_steps``), Table 6's for the paper's."""
+    class Spec:
+        max_episode_steps = 7
+
+    env = PointMassEnv(max_steps=30)
+    assert MPCCfg(n_max=None).step_limit(env) == 30
+    assert MPCCfg(n_max=12).step_limit(env) == 12
+    env.spec = Spec()
+    assert MPCCfg(n_max=None).step_limit(env) == 7
+    with pytest.raises(ValueError, match="no step limit"):
+        MPCCfg(n_max=None).step_limit(object())
 
 
 def test_stalling_on_a_waypoint_triggers_a_replan():

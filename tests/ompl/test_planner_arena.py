@@ -19,7 +19,7 @@ def _rows(first, success, cfg):
 
 
 def test_the_grid_opens_as_a_planner_arena_database(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     store = GridStore(tmp_path / "grid")
     cells = [Cell("BlockS-hard", "elast", "", 0), Cell("BlockS-hard", "elast", "", 1),
              Cell("BlockS-hard", "cem", "", 0), Cell("BlockS-hard", "gcbc", "", 0),

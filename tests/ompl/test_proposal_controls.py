@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from elast_ompl.planner.cfg import ElastCfg
+from elast_ompl.planner.result import REPLAY_ATOL
 from elast_ompl.problem import build_problem, plan_with
 from elast_ompl.spaces import path_to_arrays
 from elast_ompl.testing import BandProposal, ThinActionModel
@@ -23,14 +24,15 @@ def test_stock_planners_use_the_proposal(thin, name):
     """Within the same budget of 1500 propagations each planner reaches the goal with the
     proposal's controls and not with uniform ones."""
     zs, zg = thin.query()
-    uni = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500))
-    learned = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500, action_sampler="learned"))
+    uni = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500), reseed_ompl=True)
+    learned = plan_with(name, thin, zs, zg, ElastCfg(n_iter=1500, action_sampler="learned"),
+                        reseed_ompl=True)
     assert learned.exact, learned.summary()
     assert not uni.exact
     # the result's actions are real actions (mapped from the noise controls): replaying
     # them gives the path (OMPL keeps edges that did not move, so not every one grips)
     assert learned.actions.shape[1] == 3 and thin.gripping(learned.actions).mean() > 0.5
-    assert np.all(learned.replay_error < 1e-5)
+    assert np.all(learned.replay_error < REPLAY_ATOL)
 
 
 def test_elast_writes_its_path_in_the_noise_controls(thin):

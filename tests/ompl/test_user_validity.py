@@ -34,7 +34,8 @@ def _solve(fake, query, planner: str, forbid: bool, n_iter: int):
             return False
         return not _in_box(fake.positions(np.asarray(state[0:dim], np.float32)[None]))[0]
 
-    with build_problem(fake, *query, ElastCfg(n_iter=n_iter), planner=planner) as prob:
+    with build_problem(fake, *query, ElastCfg(n_iter=n_iter), planner=planner,
+                       reseed_ompl=True) as prob:
         if forbid:
             prob.ss.setStateValidityChecker(valid)
             # fine enough that no edge clips a corner of the box between two checked states

@@ -544,3 +544,30 @@ def test_a_run_interrupted_before_a_new_config_field_resumes(tmp_path):
     other = profile("tiny", seed=5).to_dict()
     with pytest.raises(RuntimeError, match="another config"):
         prepare_work_dir(work, {"cfg": other, "env_id": "e"}, False, normalise=norm)
+
+
+def test_torch_threads_is_scoped():
+    """The training functions' ``threads`` leaves torch's thread count as it found it."""
+    from training.fit import torch_threads
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with torch_threads(None):
+        assert torch.get_num_threads() == before
+
+
+def test_repository_paths_import_without_torch():
+    """``training.paths`` is the one definition of the repository's directories, readable
+    without importing torch (the `elast` parser's start-up)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from training.bundle import SHIPPED_MODELS_DIR
+    code = ("import sys, training.paths as p\n"
+            "assert 'torch' not in sys.modules, 'training.paths imported torch'\n"
+            "print(p.MODELS_DIR)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert Path(out.stdout.strip()) == SHIPPED_MODELS_DIR

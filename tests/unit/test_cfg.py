@@ -1,6 +1,6 @@
 import pytest
 
-from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults
+from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults, resolve_goal_radius
 
 
 def test_table3_defaults():
@@ -19,8 +19,16 @@ def test_table3_defaults():
         d = env_defaults(env)
         assert (d.n_iter, d.n_replan) == (n_iter, n_replan)
     assert ElastCfg.for_env("Hammer", seed=3).n_iter == 500
-    assert env_defaults("Reach").n_max == 150
-    assert env_defaults("BlockParam8").n_max == 100  # its env's limit (docs/PLANNER.md)
+    # Table 6's step limits are the environments' (envs.STEP_LIMITS, tests/envs), not here
+    assert not hasattr(env_defaults("Reach"), "n_max")
+
+
+def test_the_goal_radius_is_set_or_r_neigh():
+    """One rule for every planner (ELAST, the OMPL goal, CEM, collocation): the radius
+    given, else r_neigh = r_neigh_scale d_avg."""
+    assert resolve_goal_radius(None, 2.0) == 3.0  # Table 3's 1.5 d_avg
+    assert resolve_goal_radius(None, 2.0, r_neigh_scale=1.0) == 2.0
+    assert resolve_goal_radius(0.5, 2.0) == 0.5
 
 
 def test_unknown_env_lists_the_known_ones():

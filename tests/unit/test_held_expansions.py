@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from elast_ompl import ElastCfg, ElastSearch, plan
+from elast_ompl.planner.result import REPLAY_ATOL
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.testing import FakeLatentModel, SlowStartModel
 
@@ -39,7 +40,7 @@ def test_a_held_path_lists_every_step_and_replays(slow):
     assert r.latents.shape == (len(r.actions) + 1, slow.latent_dim)
     prop = r.edge_kinds == EdgeKind.PROPAGATED
     # every step of a held edge is the ensemble mean of the step before: it replays
-    assert r.replay_error[prop].max() < 1e-4
+    assert r.replay_error[prop].max() < REPLAY_ATOL
     # the path is longer in steps than the tree path is in nodes
     node_path = s.tree.path_to(s.goal_nodes[s.best_goal()[0]])
     assert len(r.actions) > len(node_path)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from elast_ompl.planner.cfg import ElastCfg
-from elast_ompl.planner.result import PlanStatus
+from elast_ompl.planner.result import REPLAY_ATOL, PlanStatus
 from elast_ompl.planner.search import ElastSearch, plan
 from elast_ompl.planner.transitions import ModelOutputError
 from elast_ompl.planner.tree import EdgeKind
@@ -38,7 +38,7 @@ def test_propagated_edges_replay_exactly_policy_edges_are_flagged(fake, query):
     res = plan(fake, *query, ElastCfg(n_iter=8000))
     prop = res.edge_kinds == EdgeKind.PROPAGATED
     assert prop.any() and (~prop).any()
-    assert np.all(res.replay_error[prop] < 1e-5)
+    assert np.all(res.replay_error[prop] < REPLAY_ATOL)
     assert res.n_policy_edges == int((~prop).sum())
 
 

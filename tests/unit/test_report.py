@@ -4,12 +4,15 @@ RESULTS.md."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from elast_cli import report
 from elast_cli.main import build_parser
 from elast_cli.report import Cell, Chunk, GridStore, build_grid, chunks_of, write_results_md
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_grid_covers_the_protocol():
@@ -57,6 +60,63 @@ def test_chunk_commands_parse_as_elast_evaluate(cell):
     assert args.time_limit is None
 
 
+def test_a_cells_command_line_gives_back_its_settings():
+    """Every cell's chunk command is derived from its settings; parsed as `elast evaluate`
+    it means the same settings (so a command shown in RESULTS.md reruns the chunk)."""
+    from elast_cli.planning import PlanSettings
+    for cell in build_grid():
+        for ch in chunks_of(cell, 100, 25):
+            args = build_parser().parse_args(["evaluate", *ch.argv])
+            assert PlanSettings.from_args(args) == cell.settings, ch.command
+            assert (args.cases, args.first_case) == (ch.count, ch.first)
+    # every flag the settings can carry survives the trip, not only the grid's
+    s = PlanSettings("BlockS", difficulty="easy", planner="rrt", model="models/BlockS_s1",
+                     seed=3, n_iter=1200, time_limit=1.5, tau_t=3, tau_e=95,
+                     edge_replay_tol="none", action_sampler="learned_goal",
+                     proposal_uniform_fraction=0.25, control_duration=(2, 4), step_cost=0.5,
+                     executor="plan", n_replan=7, feedback="on", shortcut=2)
+    assert PlanSettings.from_args(build_parser().parse_args(["evaluate", *s.argv()])) == s
+    c = PlanSettings("BlockS", planner="cem", cem_iterations=3, cem_horizon=25,
+                     cem_candidates=100, cem_elite=10, control_duration=(3, 3))
+    assert PlanSettings.from_args(build_parser().parse_args(["plan", *c.argv(), "--out",
+                                                             "x"])) == c
+
+
+#: stored chunks of the committed grid, one per kind of planner configuration
+STORED = [("BlockS-hard", "elast", "", 0), ("BlockS-hard", "cem", "", 1),
+          ("BlockS-medium", "collocation", "", 2), ("Drawer", "rrt", "", 0),
+          ("BlockParam8", "elast", "", 0),
+          ("BlockParam", "gcbc", "", 0), ("BlockAsym", "elast", "no_rewire", 1),
+          ("BlockS-hard", "elast", "n_iter=2500", 0), ("BlockS-hard", "cem", "I=3,H=25,K=100", 2),
+          ("BlockS-medium", "elast", "vae", 0), ("Drawer", "elast", "", 0)]
+
+
+@pytest.mark.parametrize("names", STORED, ids=["/".join(map(str, n)) for n in STORED])
+def test_a_stored_chunk_of_the_grid_still_loads_as_current(tmp_path, monkeypatch, names):
+    """A chunk file as results/grid holds it loads unchanged and is current for its cell
+    (the same path, and no staleness check trips on it), given a bundle of the checksum it
+    recorded."""
+    import shutil
+    cell = Cell(*names)
+    ch = chunks_of(cell, 100, 25)[0]
+    stored = report.GridStore(ROOT / "results" / "grid").path(ch)
+    if not stored.exists():
+        pytest.skip(f"{stored} is not in this checkout")
+    d = json.loads(stored.read_text())
+    assert d["command"] == ch.command and d["cell"] == cell.identity()
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
+    cell = Cell(*names)  # its bundle under the patched models directory
+    for where, key in ((cell.model, "model_sha256"),
+                       (report.companion_dir(cell), "companion_sha256")):
+        if where is not None and d.get(key):
+            where.mkdir(parents=True, exist_ok=True)
+            (where / "config.json").write_text(json.dumps({"weights_sha256": d[key]}))
+    store = GridStore(tmp_path / "grid")
+    store.path(ch).parent.mkdir(parents=True)
+    shutil.copy(stored, store.path(ch))
+    assert store.load(ch) == d
+
+
 def test_model_paths():
     assert Cell("BlockS-hard", "elast", "", 0).model.name == "BlockS"
     assert Cell("BlockS-hard", "elast", "", 2).model.name == "BlockS_s2"
@@ -71,7 +131,7 @@ def _fake_result(n, first, success):
 
 
 def test_store_results_md_and_staleness(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     bundle = tmp_path / "models" / "BlockS"
     bundle.mkdir(parents=True)
     (bundle / "config.json").write_text(json.dumps({"weights_sha256": "aaa"}))
@@ -95,7 +155,7 @@ def test_store_results_md_and_staleness(tmp_path, monkeypatch):
 
 
 def test_a_chunk_of_another_replan_interval_is_stale(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     store = GridStore(tmp_path / "grid")
     ch = chunks_of(Cell("BlockS-hard", "elast", "", 0), 2, 2)[0]
     store.save(ch, _fake_result(2, 0, [True, True]) | {"n_replan": 50})  # BlockS's default
@@ -105,7 +165,7 @@ def test_a_chunk_of_another_replan_interval_is_stale(tmp_path, monkeypatch):
 
 
 def test_report_dry_run_lists_the_work(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     from elast_cli.main import main
     main(["report", "--dry-run", "--tasks", "BlockParam", "--methods", "gcbc", "--seeds", "0",
           "--results", str(tmp_path / "grid")])
@@ -116,7 +176,7 @@ def test_report_dry_run_lists_the_work(tmp_path, monkeypatch, capsys):
 
 
 def test_a_chunk_planned_with_other_defaults_is_stale(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     store = GridStore(tmp_path / "grid")
     cell = Cell("BlockAsym", "elast", "no_rewire", 0)
     ch = chunks_of(cell, 2, 2)[0]
@@ -134,7 +194,7 @@ def test_a_chunk_planned_with_other_defaults_is_stale(tmp_path, monkeypatch):
 def test_chunks_stored_before_feedback_was_recorded(tmp_path, monkeypatch):
     """A model-based chunk without ``mpc_feedback`` ran without execution feedback: still
     current where feedback is off by default, stale where it is on (BlockParam8)."""
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     store = GridStore(tmp_path / "grid")
     for task, method, current in (("BlockS-hard", "elast", True), ("BlockS-hard", "cem", True),
                                   ("BlockParam8", "elast", False),
@@ -151,17 +211,17 @@ def test_chunks_stored_before_feedback_was_recorded(tmp_path, monkeypatch):
     # the goal policies have no model to correct: nothing recorded, nothing stale
     assert report.expected_planner_cfg(Cell("BlockParam8", "gcbc", "", 0)) == {}
     # the command-line override is what a chunk records
-    from elast_cli.planning import planner_cfg_from_args
+    from elast_cli.planning import PlanSettings, planner_cfg
     for flag, on in (("off", False), ("on", True)):
         for planner in ("elast", "cem"):
             args = build_parser().parse_args(["evaluate", "BlockParam8", "--planner", planner,
                                               "--feedback", flag])
-            assert (planner_cfg_from_args(args)["mpc_feedback"] is not None) == on
+            assert (planner_cfg(PlanSettings.from_args(args))["mpc_feedback"] is not None) == on
 
 
 def test_a_filtered_run_still_writes_the_whole_grid(tmp_path, monkeypatch):
     """--tasks/--methods/--seeds choose what runs; RESULTS.md always shows every task."""
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     from elast_cli.main import main
     out = tmp_path / "R.md"
     main(["report", "--write-only", "--tasks", "BlockS-hard", "--methods", "elast",
@@ -178,7 +238,7 @@ def test_a_filtered_run_still_writes_the_whole_grid(tmp_path, monkeypatch):
 def test_tables_only_run_keeps_the_figures_of_the_last_figures_run(tmp_path, monkeypatch):
     """A run without --figures (a filtered grid run, --write-only) keeps listing the figures
     the last --figures run drew, as long as their pictures exist."""
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     from elast_cli.main import main
     docs = tmp_path / "docs"
     (docs / "img").mkdir(parents=True)
@@ -197,7 +257,7 @@ def test_tables_only_run_keeps_the_figures_of_the_last_figures_run(tmp_path, mon
 
 def test_a_chunk_planned_under_a_time_cap_is_stale(tmp_path, monkeypatch):
     """Stock-planner chunks of the 1 s cap depend on the machine's load: rerun them."""
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     store = GridStore(tmp_path / "grid")
     cell = Cell("BlockAsym", "rrt", "", 0)
     ch = chunks_of(cell, 2, 2)[0]
@@ -210,7 +270,7 @@ def test_a_chunk_planned_under_a_time_cap_is_stale(tmp_path, monkeypatch):
 def test_a_chunk_of_a_retrained_baseline_or_proposal_is_stale(tmp_path, monkeypatch):
     """A cell that needs a companion (a GCBC baseline, the action proposal) records its
     checksum; retraining the companion beside an unchanged model makes the chunk stale."""
-    monkeypatch.setattr(report, "MODELS_DIR", tmp_path / "models")
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
     bundle = tmp_path / "models" / "BlockS"
     (bundle / "baselines" / "gcbc").mkdir(parents=True)
     (bundle / "config.json").write_text(json.dumps({"weights_sha256": "aaa"}))
@@ -249,6 +309,8 @@ def test_the_grid_and_the_cli_parser_need_no_simulator():
             "from elast_cli import report\n"
             "cells = report.build_grid()\n"
             "cfg = report.expected_planner_cfg(report.Cell('PlanarArm', 'elast', '', 0))\n"
-            "assert cfg['n_iter'] > 0 and len(cells) > 300\n")
+            "assert cfg['n_iter'] > 0 and len(cells) > 300\n"
+            # the report package stands on its own: `elast_cli.main` imports it, not back
+            "assert 'elast_cli.main' not in sys.modules, 'the report imported elast_cli.main'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]

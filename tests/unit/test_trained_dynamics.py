@@ -50,4 +50,20 @@ def test_a_setting_the_record_predates_takes_its_legacy_value():
     assert settings_differ({"image_size": 64, "gone": 1}, {"image_size": 64, "new": 2}) == []
     block = {"image_size": 64, "data_policy": {"p": 1}}
     assert settings_differ({"data_policy": {"p": 2}}, block, ignore=("data_policy",)) == []
-    assert settings_differ({"data_policy": {"p": 2}}, block) == ["data_policy"]
+    assert settings_differ({"data_policy": {"p": 2}}, block) == ["data_policy.p"]
+
+
+def test_nested_settings_compare_field_by_field_with_dotted_legacy_values():
+    """A nested config (the data policy) is compared field by field; a field added later
+    takes its dotted LEGACY_CFG_DEFAULTS value in records that predate it, so a dataset
+    collected before ``start_share`` existed still resumes under the same policy."""
+    from envs.base import setting_value, settings_differ
+    old = {"track_substeps": 40, "data_policy": {"warmup_max": 60}}
+    same = {"track_substeps": 40, "data_policy": {"warmup_max": 60, "start_share": 0.0}}
+    assert settings_differ(old, same) == []
+    share = {"track_substeps": 40, "data_policy": {"warmup_max": 60, "start_share": 0.4}}
+    assert settings_differ(old, share) == ["data_policy.start_share"]
+    assert settings_differ(old, share, ignore=("data_policy",)) == []
+    assert setting_value(old, "data_policy.start_share") == 0.0
+    assert setting_value(share, "data_policy.start_share") == 0.4
+    assert setting_value(old, "track_substeps") == 40

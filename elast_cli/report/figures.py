@@ -17,7 +17,7 @@ PNG and returns its Path:
 Quick start (the shipped BlockS model and dataset)::
 
     import numpy as np, envs, training
-    from elast_cli import report_figures as rf
+    from elast_cli.report import figures as rf
 
     model = training.load_bundle("models/BlockS")
     ds = envs.load_dataset("data/BlockS", "BlockS")
