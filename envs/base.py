@@ -71,19 +71,21 @@ class Task:
 
 
 class TableStepLimit:
-    """The ``default_max_steps`` of an environment class: its entry of ``envs.STEP_LIMITS``
-    (appendix Table 6), found by the class's ``name``. The table in envs/__init__.py is the
-    one place the limits are written: gymnasium's registration and every class read it. A
-    class without an entry (one of a user's own) assigns ``default_max_steps`` itself."""
+    """The ``default_max_steps`` of an environment class: the ``envs.STEP_LIMITS`` entry
+    (appendix Table 6) of the first class in its MRO whose own ``name`` has one, so a
+    user's subclass under a new name (``class Foo(BlockSEnv): name = "Foo"``) inherits
+    BlockS's limit. The table in envs/__init__.py is the one place the limits are written:
+    gymnasium's registration and every class read it. A class with no such entry anywhere
+    in its MRO assigns ``default_max_steps`` itself."""
 
     def __get__(self, obj: Any, cls: type) -> int:
         import envs  # loaded already: an environment class is imported through the package
-        name = getattr(cls, "name", "")
-        try:
-            return envs.STEP_LIMITS[name]
-        except KeyError:
-            raise AttributeError(f"{cls.__name__}: no step limit for {name!r} in "
-                                 "envs.STEP_LIMITS; set default_max_steps") from None
+        for klass in cls.__mro__:
+            name = vars(klass).get("name")
+            if isinstance(name, str) and name in envs.STEP_LIMITS:
+                return envs.STEP_LIMITS[name]
+        raise AttributeError(f"{cls.__name__}: no step limit for {getattr(cls, 'name', '')!r}"
+                             " or its bases' names in envs.STEP_LIMITS; set default_max_steps")
 
 
 class ImageEnvMixin:

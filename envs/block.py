@@ -29,6 +29,10 @@ from typing import Any, ClassVar
 import numpy as np
 import pybullet as p
 
+# Task, BACKGROUND_RGB, OBSTACLE_RGB and LABEL_BACKGROUND are re-exported ("X as X"): they
+# were defined here before the planar-scene base; Task lives in envs/base.py now, the
+# colours and labels of every planar scene in envs/planar.py.
+from envs.base import Task as Task
 from envs.geometry import (
     ConfigGrid,
     OneWay,
@@ -37,7 +41,10 @@ from envs.geometry import (
     is_free,
     segment_is_free,
 )
+from envs.planar import BACKGROUND_RGB as BACKGROUND_RGB
 from envs.planar import CONTROLLED_RGB, LABEL_OBSTACLE, Scene, SlidingBodyEnv
+from envs.planar import LABEL_BACKGROUND as LABEL_BACKGROUND
+from envs.planar import OBSTACLE_RGB as OBSTACLE_RGB
 
 logger = logging.getLogger(__name__)
 
@@ -141,11 +148,6 @@ class BlockEnv(SlidingBodyEnv):
         return v - min(along, 0.0) * d + self.drift * self.cfg.max_speed * d
 
     # -- state and images ----------------------------------------------------------------
-    @property
-    def block_position(self) -> np.ndarray:
-        """(2,) float64 true block position."""
-        return self._pos.copy()
-
     def render_state(self, pos: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
         """The observation with the block at ``pos`` (2,) in ``context`` (None: current).
 

@@ -325,6 +325,12 @@ class PlanarSceneEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         return self._pos.copy()
 
     @property
+    def block_position(self) -> np.ndarray:
+        """The older name of ``position`` (every planar scene had it: a block's position,
+        an arm's joint angles, an end-effector's position)."""
+        return self.position
+
+    @property
     def goal(self) -> np.ndarray:
         """(2,) float64 current goal."""
         return self._goal.copy()

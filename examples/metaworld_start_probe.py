@@ -22,13 +22,18 @@ from elast_ompl import ElastCfg
 from training.paths import MODELS_DIR
 
 
-def start_box_coverage(data: str, hand_box) -> None:
+def start_box_coverage(data: str, env) -> None:
     """How much of a dataset lies in the test cases' start box of the hand (every plan
-    starts there): the share of all states and of the episodes' first states."""
+    starts there): the share of all states and of the episodes' first states; and the share
+    of episodes that move each object (by more than 1 cm)."""
     import glob
-    lo, hi = (np.asarray(b) for b in hand_box)
-    hands = np.concatenate([np.load(f)["states"][..., :3]
-                            for f in sorted(glob.glob(f"{data}/shard_*.npz"))])
+    lo, hi = (np.asarray(b) for b in env.hand_box)
+    states = np.concatenate([np.load(f)["states"]
+                             for f in sorted(glob.glob(f"{data}/shard_*.npz"))])
+    hands = states[..., :3]
+    moved = type(env).object_motion(states).moved
+    print("data: episodes that move " + ", ".join(f"the {k}: {100 * v:.0f} %"
+                                                  for k, v in moved.items()))
     inside = np.all((hands >= lo) & (hands <= hi), axis=-1)
     print(f"data: {100 * inside.mean():.1f} % of the states and {100 * inside[:, 0].mean():.1f}"
           f" % of the episodes' first states lie in the start box ({len(hands)} episodes)")
@@ -50,7 +55,7 @@ def main() -> None:
         hand = 100 * np.linalg.norm(np.diff(states[..., :3], axis=1), axis=-1)
         print(f"data: the hand moves {np.median(hand):.2f} cm a step (median; 90th "
               f"percentile {np.percentile(hand, 90):.2f} cm)")
-        start_box_coverage(args.data, u.hand_box)
+        start_box_coverage(args.data, u)
     if args.coverage_only:
         env.close()
         return

@@ -30,7 +30,7 @@ import argparse
 import gymnasium as gym
 import numpy as np
 
-from elast_ompl import MPCCfg, calibrate, run_episode
+from elast_ompl import MPCCfg, calibrate, quiet_ompl, run_episode
 
 
 class DotEnv(gym.Env):
@@ -133,6 +133,7 @@ class LinearModel:
 
 
 def main(test: bool = False) -> dict:
+    quiet_ompl("warn")  # OMPL logs from "debug": Info lines on every plan otherwise
     env = DotEnv(goal=(0.5, 0.5))
     images, actions, next_images = random_transitions(env, 2000 if test else 10000)
     model = LinearModel()

@@ -4,9 +4,9 @@
 ``make_report_figures`` runs one step per figure family; each step skips what its inputs
 lack (no stored cases, no bundle) and adds {caption: path relative to docs/} for what it
 drew. Episodes are rerun from their stored cases (``elast_cli.planning.replay_cases`` on
-the cell's settings: an episode is deterministic under its case seed). The drawing itself
-is ``elast_cli.report.figures``. To add a figure, write its drawing function there and a
-step here, and add the step to ``STEPS``.
+the cell's ``planning_settings``: an episode is deterministic under its case seed). The
+drawing itself is ``elast_cli.report.figures``. To add a figure, write its drawing function
+there and a step here, and add the step to ``STEPS``.
 """
 
 from __future__ import annotations
@@ -123,7 +123,7 @@ def blocks_step(run: FigureRun) -> None:
                 picked = run.pick(cell, ok, 3)
                 if not picked or cpc is None:
                     continue
-                eps = replay_cases(cell.settings, picked)
+                eps = replay_cases(cell.planning_settings, picked)
                 p = rf.paths_figure(run.img_dir / f"paths_{task_name}_{tag}.png", env, cpc, eps,
                                     title=f"ELAST on {task_name}: {tag} episodes "
                                           f"(cases {picked})", reference=ref)
@@ -146,7 +146,7 @@ def failed_episodes_step(run: FigureRun) -> None:
         picked = run.pick(cell, False, 3)
         if not picked or not bundle_sha(cell.model):
             continue
-        eps = replay_cases(cell.settings, picked)
+        eps = replay_cases(cell.planning_settings, picked)
         env = envs.make(cell.env)
         try:
             p = rf.paths_figure(run.img_dir / f"paths_{task_name}_failed.png", env,
@@ -171,7 +171,7 @@ def episodes_step(run: FigureRun) -> None:
                   for c in run.pick(cell, ok, 1)]
         if not picked:
             continue
-        eps = replay_cases(cell.settings, [c for _, c in picked], keep_observations=True)
+        eps = replay_cases(cell.planning_settings, [c for _, c in picked], keep_observations=True)
         rows = [(f"case {c}", task, ep) for (_, c), (task, ep) in zip(picked, eps)]
         p = rf.episodes_figure(run.img_dir / f"episodes_{task_name}.png", rows,
                                title=f"ELAST on {task_name}, seed-0 model")

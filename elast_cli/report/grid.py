@@ -14,6 +14,7 @@ ablation, to ``ABLATION_GRID`` and, when it is a planner setting rather than a m
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -163,6 +164,15 @@ class Cell:
         variant's settings; planner seed 0 for every training seed."""
         return PlanSettings(self.env, difficulty=self.difficulty, planner=self.method,
                             model=repo_relative(self.model), **variant_settings(self.variant))
+
+    @cached_property
+    def planning_settings(self) -> PlanSettings:
+        """``settings`` to plan with: the bundle's repository-relative path resolved against
+        the repository's root (``training.paths.REPO_ROOT``), so a chunk or a figure's
+        replay finds it from any working directory. ``settings`` keeps the relative form
+        for the command line (``Chunk.argv``) and what a chunk stores."""
+        model = self.settings.model
+        return dataclasses.replace(self.settings, model=str(REPO / model) if model else None)
 
     def identity(self) -> dict:
         """The four names that make the cell, as its chunk files record them."""

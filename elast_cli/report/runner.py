@@ -103,11 +103,14 @@ def make_companion(env: str, seed: int, kind: str, threads: int, _dep=None) -> s
 
 
 def run_chunk(chunk: Chunk, *_deps) -> dict:
-    """Evaluate ``chunk`` on its cell's settings; the result a chunk file stores."""
+    """Evaluate ``chunk`` on its cell's settings (its bundle found from any working
+    directory: ``Cell.planning_settings``); the result a chunk file stores, with the
+    bundle as the repository-relative path its command line shows."""
     from elast_cli.planning import build_planning, evaluate, single_thread
     single_thread()
-    res = evaluate(build_planning(chunk.cell.settings), chunk.count, first_case=chunk.first,
-                   progress=False)
+    res = evaluate(build_planning(chunk.cell.planning_settings), chunk.count,
+                   first_case=chunk.first, progress=False)
+    res["model"] = chunk.cell.settings.model
     res["command"] = chunk.command
     res["model_sha256"] = bundle_sha(chunk.cell.model)
     comp = companion_dir(chunk.cell)

@@ -169,6 +169,52 @@ def test_step_limits_are_table_6_and_every_class_reads_them():
         assert klass.default_max_steps == envs.STEP_LIMITS[short], short
 
 
+def test_step_limit_of_a_renamed_subclass_is_its_bases():
+    """A user's subclass under a new name inherits the limit of the first class in its MRO
+    whose name has an entry; a class with none anywhere must set default_max_steps."""
+    from envs.base import TableStepLimit
+    from envs.block import BlockParamEnv, BlockSEnv
+
+    class Foo(BlockSEnv):
+        name = "Foo"
+
+    class Bar(Foo):
+        name = "Bar"
+
+    class Baz(BlockParamEnv):
+        name = "Baz"
+
+    assert (Foo.default_max_steps, Bar.default_max_steps, Baz.default_max_steps) == (100, 100, 50)
+    env = Foo()
+    try:
+        assert env.max_steps == 100
+    finally:
+        env.close()
+
+    class Mine:
+        name = "Mine"
+        default_max_steps = TableStepLimit()
+
+    with pytest.raises(AttributeError, match="Mine.*set default_max_steps"):
+        _ = Mine.default_max_steps
+
+    class Own(Foo):
+        name = "Own"
+        default_max_steps = 30
+
+    assert Own.default_max_steps == 30
+
+
+def test_block_module_still_exports_its_older_names():
+    """Names that lived in envs.block before the planar-scene base still import from it."""
+    import envs.base
+    import envs.block
+    import envs.planar
+    assert envs.block.Task is envs.base.Task is envs.Task
+    for n in ("BACKGROUND_RGB", "OBSTACLE_RGB", "LABEL_BACKGROUND"):
+        assert getattr(envs.block, n) == getattr(envs.planar, n), n
+
+
 def _fresh_interpreter(code: str, **env_extra) -> subprocess.CompletedProcess:
     import os
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -129,6 +129,19 @@ def test_success_terminates_and_truncation(made, name):
     assert not info["success"]
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_block_position_is_the_older_name_of_position(made, name):
+    """``block_position`` (every planar scene had it before the planar-scene base) is the
+    true position: the arm's joint angles, Reach's end-effector position."""
+    u = made[name].unwrapped
+    task = u.sample_task(np.random.default_rng(3), "easy")
+    made[name].reset(seed=0, options={"task": task})
+    own = u.joint_positions if name == "PlanarArm" else u.ee_position
+    np.testing.assert_array_equal(u.block_position, u.position)
+    np.testing.assert_array_equal(u.block_position, own)
+    np.testing.assert_allclose(u.block_position, task.start, atol=1e-6)
+
+
 def test_success_needs_both_joints_within_tolerance(made):
     u = made["PlanarArm"].unwrapped
     q = u.sample_free_positions(np.random.default_rng(5), 1)[0].astype(np.float64)

@@ -141,3 +141,6 @@ def test_own_model_example(tmp_path):
     transitions, planned and executed with run_episode."""
     r = _run([sys.executable, str(ROOT / "examples" / "own_model.py"), "--test"], tmp_path)
     assert "episode: success" in r.stdout, r.stdout
+    # quiet_ompl("warn") in its main(): none of OMPL's per-plan Info lines
+    info = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.startswith("Info:")]
+    assert not info, info[:5]

@@ -123,6 +123,76 @@ def test_model_paths():
     assert Cell("BlockS-hard", "elast", "vae_dyn", 1).model.name == "BlockS_vae_dyn_s1"
 
 
+def _fake_bundle_loader(monkeypatch) -> list[Path]:
+    """``training.load_bundle`` replaced by one that only reads the bundle's config.json
+    (FileNotFoundError where it is not there); the list of the bundles it loaded."""
+    import training
+    loaded: list[Path] = []
+
+    def load_bundle(path, env_id=None):
+        json.loads((Path(path) / "config.json").read_text())
+        loaded.append(Path(path))
+        return object()
+
+    monkeypatch.setattr(training, "load_bundle", load_bundle, raising=False)
+    monkeypatch.setattr(training, "BundleError", type("BundleError", (Exception,), {}),
+                        raising=False)
+    return loaded
+
+
+def test_a_cells_planning_finds_its_bundle_from_any_directory(tmp_path, monkeypatch):
+    """A cell's bundle is repository-relative in its settings (command line, stored chunks)
+    and resolved against the repository's root to plan with, whatever the working
+    directory; a relative --model of a user's own command line stays relative to theirs."""
+    import dataclasses
+
+    from elast_cli.planning import PlanSettings, build_planning
+    repo, elsewhere, user = tmp_path / "repo", tmp_path / "elsewhere", tmp_path / "user"
+    monkeypatch.setattr(report.grid, "REPO", repo)
+    monkeypatch.setattr(report.grid, "MODELS_DIR", repo / "models")
+    for root in (repo, user):
+        (root / "models" / "BlockS").mkdir(parents=True)
+        (root / "models" / "BlockS" / "config.json").write_text("{}")
+    elsewhere.mkdir()
+    loaded = _fake_bundle_loader(monkeypatch)
+    cell = Cell("BlockS-hard", "elast", "", 0)
+    assert cell.settings.model == "models/BlockS"
+    assert "--model models/BlockS " in chunks_of(cell, 25, 25)[0].command + " "
+    assert cell.planning_settings == dataclasses.replace(
+        cell.settings, model=str(repo / "models" / "BlockS"))
+    monkeypatch.chdir(elsewhere)
+    run = build_planning(cell.planning_settings)
+    assert loaded == [repo / "models" / "BlockS"] and run.model_path == loaded[0]
+    # a user's relative path means relative to their working directory
+    monkeypatch.chdir(user)
+    run = build_planning(PlanSettings("BlockS", model="models/BlockS"))
+    assert loaded[-1] == Path("models/BlockS") and loaded[-1].resolve() == (
+        user / "models" / "BlockS").resolve()
+    # the real grid: its cells' bundles under this checkout, wherever the command runs
+    from training.paths import MODELS_DIR, REPO_ROOT
+    monkeypatch.undo()
+    real = Cell("BlockS-hard", "elast", "", 0)
+    if MODELS_DIR == REPO_ROOT / "models":
+        assert real.settings.model == "models/BlockS"
+        assert Path(real.planning_settings.model) == REPO_ROOT / "models" / "BlockS"
+
+
+def test_a_chunk_runs_on_the_absolute_bundle_and_stores_the_relative_one(tmp_path,
+                                                                          monkeypatch):
+    import elast_cli.planning as planning
+    from elast_cli.report.runner import run_chunk
+    seen = []
+    monkeypatch.setattr(planning, "single_thread", lambda: None)
+    monkeypatch.setattr(planning, "build_planning", lambda s: seen.append(s) or s)
+    monkeypatch.setattr(planning, "evaluate", lambda s, n, first_case, progress: {
+        "model": s.model, "cases": []})
+    monkeypatch.chdir(tmp_path)
+    ch = chunks_of(Cell("BlockS-hard", "elast", "", 0), 50, 25)[1]
+    res = run_chunk(ch)
+    assert seen == [ch.cell.planning_settings] and Path(seen[0].model).is_absolute()
+    assert res["model"] == ch.cell.settings.model and res["command"] == ch.command
+
+
 def _fake_result(n, first, success):
     return {"success_rate": sum(success) / n, "cases": [
         {"case": first + i, "seed": first + i, "success": s, "steps": 10 + i,
