@@ -42,19 +42,26 @@ SHORTFALLS: dict[str, str] = {
     "PlanarArm": "below the 80 % it should reach; its latent resolves the arm's small "
                  "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
                  "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
-                 "\"The arm tasks\"). Seeds 1 and 2 are not trained yet.",
-    "Button": "its seed-0 model (tracking hand) solves 3 of 20 validation cases with held "
-              "expansions and the plan executor, 1 of 20 with the paper's settings; its test "
-              "cells are not run. Its latent ranks states poorly (Spearman 0.39 against the "
-              "state distance, one-step error 0.55 d_avg) even with the hand tracking its "
-              "target; a longer encoder is the next measurement (docs/MODELS.md, \"Button "
-              "and Drawer\").",
+                 "\"The arm tasks\"). Seed 2 is not trained yet.",
+    "Button": "seed 0 only; its model solves 5 of 20 validation cases with Drawer's settings "
+              "(held expansions, step cost, goal proposal, plan executor; its defaults now), 0 "
+              "of 20 with the paper's. Its first dataset barely covered the start "
+              "box every plan begins in (1.7 % of the states); the second, with 40 % of its "
+              "episodes recorded from the start (`start_share`), covers it (6.7 %) but its "
+              "latent still ranks states poorly (Spearman 0.24 against the state distance, "
+              "one-step error 0.50 d_avg; docs/MODELS.md, \"Button: the start box\").",
     "Drawer": "45 +- 4 % over three seeds with held expansions, a step cost, the goal "
               "proposal and the plan executor (its defaults, set on validation cases: 14 of "
               "20, against 0 of 20 with the paper's settings); its failures run out of Table "
               "6's steps short of the closed drawer (the episodes figure shows one). Its latent "
               "ranks states poorly (Spearman 0.18 against the state distance, one-step error "
               "0.45 d_avg), as Button's does (docs/MODELS.md, \"Button and Drawer\").",
+    "Hammer": "0 % (seed 0); none of 20 validation cases with the paper's settings or "
+              "either learned proposal. Hammer keeps Metaworld's lagging hand (its scripted "
+              "policy grasps only with it), so its latent predicts a step worst of all tasks "
+              "(0.77 d_avg) and the hand never reaches the hammer (docs/MODELS.md, "
+              "\"Hammer\"): the tracking hand with an own scripted grasp is the next step. "
+              "Seeds 1 and 2 and the baselines are not run.",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
              "approximate; ten times the heads' budget and a CPC horizon of 3 do not help "
              "(docs/MODELS.md, \"The Metaworld and cable tasks\"). Its test cells are run "

@@ -287,11 +287,13 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     # cases")
     "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25),
-    "Button": EnvDefaults(n_iter=7500, n_replan=50),
-    # Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the goal-conditioned action
-    # proposal, the plan's own actions executed and a replan every 25 steps (appendix: 50),
-    # chosen on validation cases (docs/PLANNER.md, "Held expansions, step cost, and
+    # Button and Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the
+    # goal-conditioned action proposal, the plan's own actions executed, n_iter 10000
+    # (Button's appendix value: 7500) and a replan every 25 steps (appendix: 50), chosen on
+    # validation cases (docs/PLANNER.md, "Held expansions, step cost, and
     # executing the plan's actions")
+    "Button": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
+                          executor="plan", action_sampler="learned_goal"),
     "Drawer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
                           executor="plan", action_sampler="learned_goal"),
     "Hammer": EnvDefaults(n_iter=500, n_replan=3),

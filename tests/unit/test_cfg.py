@@ -7,9 +7,9 @@ def test_table3_defaults():
     cfg = ElastCfg()
     assert (cfg.p_uniform, cfg.p_sparse, cfg.p_goal) == (0.2, 0.78, 0.02)
     assert (cfg.r_neigh_scale, cfg.r_discard_scale) == (1.5, 0.5)
-    # Drawer replans every 25 steps, not A.1.2's 50, with its held expansions and the plan
-    # executor (chosen on validation cases; docs/PLANNER.md)
-    expect = {"BlockS": (10000, 50), "Drawer": (10000, 25), "Button": (7500, 50),
+    # Drawer and Button replan every 25 steps, not A.1.2's 50, with their held expansions and
+    # the plan executor (chosen on validation cases; docs/PLANNER.md); Button's n_iter 10000
+    expect = {"BlockS": (10000, 50), "Drawer": (10000, 25), "Button": (10000, 25),
               # BlockAsym: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
               "Reach": (7500, 25), "Hammer": (500, 3), "BlockAsym": (10000, 25),
               "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
