@@ -42,7 +42,7 @@ SHORTFALLS: dict[str, str] = {
     "PlanarArm": "below the 80 % it should reach; its latent resolves the arm's small "
                  "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
                  "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
-                 "\"The arm tasks\"). Seed 2 is not trained yet.",
+                 "\"The arm tasks\"); every seed falls short (60, 53, 76 %).",
     "Button": "seed 0 only; its model solves 5 of 20 validation cases with Drawer's settings "
               "(held expansions, step cost, goal proposal, plan executor; its defaults now), 0 "
               "of 20 with the paper's. Its first dataset barely covered the start "
