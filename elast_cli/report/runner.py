@@ -65,11 +65,30 @@ def plan_work(cells: list[Cell], store: GridStore, cases: int, chunk: int) -> Wo
 
 
 # --- what a Ray task runs --------------------------------------------------------------
+def run_child(cmd: list[str]) -> subprocess.CompletedProcess:
+    """Run ``cmd`` to its end, capturing its output; if the caller is interrupted meanwhile
+    (Ctrl-C, a cancelled Ray task), the child is stopped before the interruption goes on, so
+    no training outlives the grid run beside a rerun that resumes the same directory. (A
+    worker killed outright cannot do this; no ``preexec_fn`` death signal is set, since Ray
+    workers run threads and a ``preexec_fn`` can deadlock the fork there.)"""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate()
+    except BaseException:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        raise
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
 def elast_command(argv: list[str]) -> str:
     """Run the `elast` command ``argv`` in a process of its own (the same command a user
     runs); a failure raises with its error line."""
-    r = subprocess.run([sys.executable, "-m", "elast_cli.main", *argv], capture_output=True,
-                       text=True)
+    r = run_child([sys.executable, "-m", "elast_cli.main", *argv])
     if r.returncode:
         said = (r.stderr.strip().splitlines() or ["(no message)"])[-1]
         raise RuntimeError(f"elast {' '.join(argv)} failed with status {r.returncode}: {said}")

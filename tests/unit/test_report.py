@@ -384,3 +384,38 @@ def test_the_grid_and_the_cli_parser_need_no_simulator():
             "assert 'elast_cli.main' not in sys.modules, 'the report imported elast_cli.main'\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_an_interrupted_grid_task_stops_its_child_process():
+    """A Ray task that runs `elast collect|train` in a child process stops the child when it
+    is interrupted, so no training outlives the grid run into a directory a rerun resumes."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from elast_cli.report.runner import run_child
+    pid_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"child_{os.getpid()}.pid"
+    code = (f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); "
+            "time.sleep(60)")
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.alarm(2)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_child([sys.executable, "-c", code])
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    pid = int(pid_file.read_text())
+    pid_file.unlink()
+    time.sleep(0.2)
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # gone (terminated and reaped)
+    r = run_child([sys.executable, "-c", "import sys; print('out'); sys.exit(3)"])
+    assert isinstance(r, subprocess.CompletedProcess) and r.returncode == 3
+    assert r.stdout.strip() == "out"
