@@ -43,7 +43,8 @@ SHORTFALLS: dict[str, str] = {
                  "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
                  "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
                  "\"The arm tasks\"); every seed falls short (60, 53, 76 %).",
-    "Button": "seed 0 only; its model solves 5 of 20 validation cases with Drawer's settings "
+    "Button": "29 +- 3 % over three seeds (26, 28, 33); its seed-0 model solves 5 of 20 "
+              "validation cases with Drawer's settings "
               "(held expansions, step cost, goal proposal, plan executor; its defaults now), 0 "
               "of 20 with the paper's. Its first dataset barely covered the start "
               "box every plan begins in (1.7 % of the states); the second, with 40 % of its "
