@@ -368,17 +368,12 @@ def run_case(env, model, planner: str, cfg, case_seed: int, difficulty: str | No
     """Sample the test case of ``case_seed`` and run one MPC episode on it (with the
     baseline ``controller`` when given, else the OMPL ``planner``)."""
     from elast_ompl import run_episode
-    from elast_ompl.baselines import run_baseline_episode
     u = env.unwrapped
     task = u.sample_task(np.random.default_rng(case_seed), difficulty)
     cfg = cfg.replace(seed=case_seed)
-    if controller is not None:
-        ep = run_baseline_episode(env, model, task.goal_image, controller, cfg,
-                                  context_image=task.context_image,
-                                  reset_options={"task": task})
-    else:
-        ep = run_episode(env, model, task.goal_image, cfg, planner=planner,
-                         context_image=task.context_image, reset_options={"task": task})
+    ep = run_episode(env, model, task.goal_image, cfg,
+                     planner=controller if controller is not None else planner,
+                     context_image=task.context_image, reset_options={"task": task})
     state = np.asarray(ep.infos[-1]["state"]) if ep.infos else np.asarray(task.start)
     return task, ep, final_distance(u, state, np.asarray(task.goal))
 

@@ -58,7 +58,9 @@ _EXPORTS = {
     "PLANNER_NAMES": "elast_ompl.problem", "quiet_ompl": "elast_ompl.problem",
     "seed_ompl": "elast_ompl.problem",
     "MPCCfg": "elast_ompl.mpc", "EpisodeResult": "elast_ompl.mpc",
-    "run_episode": "elast_ompl.mpc",
+    "run_episode": "elast_ompl.mpc", "Controller": "elast_ompl.mpc",
+    "Episode": "elast_ompl.mpc", "TreeController": "elast_ompl.mpc",
+    "SequenceController": "elast_ompl.mpc",
 }
 
 __all__ = list(_EXPORTS)
@@ -80,7 +82,15 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
     # ruff: noqa: F401
-    from elast_ompl.mpc import EpisodeResult, MPCCfg, run_episode
+    from elast_ompl.mpc import (
+        Controller,
+        Episode,
+        EpisodeResult,
+        MPCCfg,
+        SequenceController,
+        TreeController,
+        run_episode,
+    )
     from elast_ompl.planner.actions import ActionProposal
     from elast_ompl.planner.cfg import PLANNER_DEFAULTS, ElastCfg, env_defaults
     from elast_ompl.planner.elast import ELAST

@@ -1,8 +1,15 @@
 """MPC execution (docs/METHOD.md section 5): encode -> plan -> act with the policy -> replan.
 
-``run_episode(env, model, goal_image, cfg)`` works on any environment with the gymnasium
-API (``reset() -> (obs, info)``, ``step(a) -> (obs, reward, terminated, truncated, info)``)
-whose observation is the (64, 64, 3) uint8 image and whose ``info`` has "success".
+``run_episode(env, model, goal_image, cfg, planner=...)`` is the one loop every method runs
+under: ELAST and OMPL's planners (``TreeController``), the trajectory optimisers
+(``SequenceController``) and the goal-conditioned policies (``elast_ompl.baselines``) are
+``Controller``s, which give the next action for the current observation (planning when they
+must) and replan after a blocked step. Adding a method means adding one Controller class.
+It works on any environment with the gymnasium API (``reset() -> (obs, info)``,
+``step(a) -> (obs, reward, terminated, truncated, info)``) whose observation is the
+(64, 64, 3) uint8 image and whose ``info`` has "success".
+
+The rest of this docstring is ELAST's executor (``TreeController``, ``PathFollower``).
 
 Waypoint rule (a design decision). The plan is a latent path z_0 .. z_L (one model step
 per edge). Before every environment step the executor re-localises on the path: among the
@@ -24,6 +31,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -34,7 +42,8 @@ from elast_ompl.planner.transitions import TransitionChecker
 from elast_ompl.problem import PLANNER_NAMES, plan_with
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["EXECUTORS", "EpisodeResult", "MPCCfg", "check_image", "run_episode"]
+__all__ = ["EXECUTORS", "Controller", "Episode", "EpisodeResult", "MPCCfg", "SequenceController",
+           "TreeController", "check_image", "controller_named", "run_episode"]
 
 #: how the MPC loop picks a step's action (``MPCCfg.executor``)
 EXECUTORS = ("policy", "plan")
@@ -198,6 +207,14 @@ class EpisodeResult:
     def total_planning_time(self) -> float:
         return float(sum(self.planning_times))
 
+    def add_plan(self, plan: PlanResult) -> None:
+        """Record a plan made at the current step (an approximate one is counted)."""
+        self.plans.append(plan)
+        self.plan_steps.append(self.steps)
+        self.planning_times.append(plan.time_s)
+        if not plan.exact and not plan.trivial:
+            self.n_approximate += 1
+
 
 def check_image(image: np.ndarray, name: str) -> np.ndarray:
     """A (64, 64, 3) uint8 image, or a ValueError saying what was expected."""
@@ -254,70 +271,205 @@ class Trajectory:
         return res
 
 
+@dataclass(frozen=True)
+class Episode:
+    """What a controller is given at the start of an episode (``Controller.reset``).
+
+    Attributes:
+        model: the LatentModel, bound to the episode's context image and, where execution
+            feedback is on for this controller, wrapped in its FeedbackModel.
+        z_goal: (D,) float32 latent of the goal image.
+        goal_image: (64, 64, 3) uint8.
+        context_image: (64, 64, 3) uint8 for context environments, else None.
+        cfg: the episode's MPCCfg.
+    """
+
+    model: LatentModel
+    z_goal: np.ndarray
+    goal_image: np.ndarray
+    context_image: np.ndarray | None
+    cfg: MPCCfg
+
+
+class Controller(Protocol):
+    """One method under the MPC loop (``run_episode``): ELAST and OMPL's planners
+    (``TreeController``), the trajectory optimisers (``SequenceController``: CEM,
+    collocation, PlaNet, LatCo), goal-conditioned policies and HTM (``elast_ompl.baselines``).
+
+    Attributes:
+        name: what the episode's ``EpisodeResult.planner`` says.
+        feedback_mode: how execution feedback (``MPCCfg.feedback``) corrects the model this
+            controller plans on: "density" (a blocked transition gets no density: planners
+            that test it), "stay_put" (the model predicts no motion there: planners that
+            do not), None (it does not plan on the LatentModel: feedback is not applied).
+    """
+
+    name: str
+    feedback_mode: str | None
+
+    def reset(self, episode: Episode) -> None:
+        """Start an episode (forget the previous one's plans)."""
+
+    def act(self, obs: np.ndarray, z: np.ndarray, res: EpisodeResult) -> np.ndarray:
+        """The next action for the current observation ``obs`` (its latent ``z``); a plan
+        made on the way is recorded with ``res.add_plan``, a policy call's time in
+        ``res.planning_times``."""
+
+    def replan(self) -> None:
+        """The last step was blocked (execution feedback): plan anew at the next ``act``."""
+
+
 def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = MPCCfg(),
-                planner: str = "elast", context_image: np.ndarray | None = None, *,
-                initial_observation: np.ndarray | None = None,
+                planner: str | Controller = "elast", context_image: np.ndarray | None = None,
+                *, initial_observation: np.ndarray | None = None,
                 reset_options: dict | None = None) -> EpisodeResult:
-    """Run one MPC episode towards ``goal_image``.
+    """Run one MPC episode towards ``goal_image``: the one loop every method runs under.
 
     Args:
         env: a gymnasium-API environment (image observations, ``info["success"]``).
-        model: the LatentModel; bound to ``context_image`` here.
+        model: the LatentModel; bound to ``context_image`` here. Every observation is
+            encoded with it (``EpisodeResult.latents``), whatever the controller.
         goal_image: (64, 64, 3) uint8.
         cfg: MPCCfg.
-        planner: any of ``PLANNER_NAMES`` ("elast", "rrt", "est", "kpiece1"): every planner
-            plans the same problem, under the same time limit or iteration budget.
+        planner: a ``Controller``, or the name of one that needs nothing trained beyond the
+            model: any of ``PLANNER_NAMES`` ("elast", "rrt", "est", "kpiece1", a
+            ``TreeController``: every tree planner plans the same problem under the same
+            time limit or iteration budget), "cem" or "collocation" (default configs).
         context_image: (64, 64, 3) uint8 for context environments, else None.
         initial_observation: when given, the environment is assumed reset already and is
             not reset again; otherwise ``env.reset(seed=cfg.seed, options=reset_options)``.
 
     Raises:
         ValueError: wrong image shape or dtype, unknown planner.
-        FloatingPointError: the model returned NaN/inf (ModelOutputError from the planner).
+        FloatingPointError: the model returned NaN/inf (ModelOutputError from the planner),
+            or the controller a NaN/inf action.
     """
-    if planner.lower() not in PLANNER_NAMES:
-        raise ValueError(f"unknown planner {planner!r}; choose one of {PLANNER_NAMES}")
+    controller = controller_named(planner, cfg) if isinstance(planner, str) else planner
     check_image(goal_image, "goal_image")
     if context_image is not None:
         check_image(context_image, "context_image")
     model = model.bind_context(context_image)
-    if cfg.feedback is not None:
-        model = FeedbackModel(model, cfg.feedback)
-    cal = Calibration.from_any(model.calibration)
-    tol = (cfg.waypoint_tol if cfg.waypoint_tol is not None
-           else cfg.planner.r_discard_scale * float(cal.d_avg))
+    mode = getattr(controller, "feedback_mode", None)
+    feedback = cfg.feedback is not None and mode is not None
+    if feedback:
+        model = FeedbackModel(model, cfg.feedback, stay_put=mode == "stay_put")
     low, high = np.asarray(model.action_low, np.float32), np.asarray(model.action_high, np.float32)
     z_goal = encode_image(model, goal_image, "goal_image")
-    checker = TransitionChecker(model, cfg.planner)
+    controller.reset(Episode(model, z_goal, goal_image, context_image, cfg))
 
     if initial_observation is None:
         obs, info = env.reset(seed=cfg.seed, options=reset_options)
     else:
         obs, info = initial_observation, {}
     res = EpisodeResult(success=bool(info.get("success", False)), steps=0, end_reason="",
-                        planner=planner.lower())
+                        planner=controller.name)
     traj = Trajectory(model, obs, cfg.keep_observations)
-    follower = PathFollower(cfg, model, checker, tol)
     n_max = cfg.step_limit(env)
     end_reason = "success" if res.success else ""
-    blocked_now = False  # the last step was recorded as blocked: replan
     while not end_reason:
         if res.steps >= n_max:
             end_reason = "n_max"
             break
         z_now = traj.latents[-1]
-        if follower.must_replan(z_now, res) or blocked_now:
-            plan = _plan(model, z_now, z_goal, cfg, planner, len(res.plans), res)
-            res.plans.append(plan)
-            res.plan_steps.append(res.steps)
-            res.planning_times.append(plan.time_s)
-            follower.start(plan)
-        a = np.clip(follower.action(z_now), low, high)
+        a = np.asarray(controller.act(obs, z_now, res), np.float32)
+        if not np.isfinite(a).all():
+            raise FloatingPointError(f"{controller.name} produced a NaN/inf action")
+        a = np.clip(a, low, high)
         obs, end_reason = traj.step(env, a, res)
-        blocked_now = False
-        if cfg.feedback is not None and not end_reason:
-            blocked_now = observe_step(model, z_now, a, traj.latents[-1], res)
+        if feedback and not end_reason and observe_step(model, z_now, a, traj.latents[-1], res):
+            controller.replan()
     return traj.finish(res, end_reason, low.shape[0])
+
+
+def controller_named(name: str, cfg: MPCCfg) -> Controller:
+    """The controller of a planner name that needs nothing trained beyond the model."""
+    key = name.lower()
+    if key in PLANNER_NAMES:
+        return TreeController(key)
+    if key in ("cem", "collocation"):
+        from elast_ompl.baselines import CEMController, CollocationController
+        return CEMController() if key == "cem" else CollocationController()
+    raise ValueError(f"unknown planner {name!r}; choose one of {PLANNER_NAMES} or 'cem', "
+                     "'collocation', or pass a Controller (a goal policy, PlaNet, HTM: "
+                     "elast_ompl.baselines)")
+
+
+class TreeController:
+    """ELAST and OMPL's stock control planners (``PLANNER_NAMES``) under MPC: plan a latent
+    path with the tree planner, follow it with the executor of ``MPCCfg.executor``
+    (``PathFollower``: the one-step policy towards re-localised waypoints, or the plan's own
+    actions), replan as the module docstring says."""
+
+    feedback_mode = "density"
+
+    def __init__(self, planner: str = "elast"):
+        if planner.lower() not in PLANNER_NAMES:
+            raise ValueError(f"unknown planner {planner!r}; choose one of {PLANNER_NAMES}")
+        self.name = planner.lower()
+        self.episode: Episode | None = None
+        self.follower: PathFollower | None = None
+        self._blocked = False
+
+    def reset(self, episode: Episode) -> None:
+        cfg, model = episode.cfg, episode.model
+        cal = Calibration.from_any(model.calibration)
+        tol = (cfg.waypoint_tol if cfg.waypoint_tol is not None
+               else cfg.planner.r_discard_scale * float(cal.d_avg))
+        self.episode, self._blocked = episode, False
+        self.follower = PathFollower(cfg, model, TransitionChecker(model, cfg.planner), tol)
+
+    def replan(self) -> None:
+        self._blocked = True
+
+    def act(self, obs: np.ndarray, z: np.ndarray, res: EpisodeResult) -> np.ndarray:
+        ep, follower = self.episode, self.follower
+        if follower.must_replan(z, res) or self._blocked:
+            plan = _plan(ep.model, z, ep.z_goal, ep.cfg, self.name, len(res.plans), res)
+            res.add_plan(plan)
+            follower.start(plan)
+        self._blocked = False
+        return follower.action(z)
+
+
+class SequenceController:
+    """A trajectory optimiser under MPC: plan an action sequence from the current state,
+    execute its first ``n_replan`` actions open loop (or all, if fewer), replan; after a
+    blocked step, replan at once. A subclass gives ``name``, ``n_replan`` and
+    ``plan_sequence``; its plans are PlanResults like ELAST's, so episodes read the same."""
+
+    name = "sequence"
+    feedback_mode: str | None = "stay_put"  # none of them tests density
+
+    def reset(self, episode: Episode) -> None:
+        self.episode = episode
+        self._plan: PlanResult | None = None
+        self._pos = 0
+        self.start_episode(episode)
+
+    def start_episode(self, episode: Episode) -> None:
+        """A subclass's own reset (a warm start, a belief)."""
+
+    def replan(self) -> None:
+        self._plan = None
+
+    @property
+    def n_replan(self) -> int:
+        return int(self.cfg.n_replan)
+
+    def act(self, obs: np.ndarray, z: np.ndarray, res: EpisodeResult) -> np.ndarray:
+        if self._plan is None or self._pos >= min(self.n_replan, len(self._plan.actions)):
+            self._plan = self.plan_sequence(obs, z, len(res.plans), self._pos)
+            res.add_plan(self._plan)
+            self._pos = 0
+        a = self._plan.actions[self._pos]
+        self._pos += 1
+        return a
+
+    def plan_sequence(self, obs: np.ndarray, z: np.ndarray, k: int,
+                      executed: int) -> PlanResult:
+        """Plan ``k`` of the episode from observation ``obs`` (latent ``z``); ``executed``:
+        actions of the previous plan executed since it was made (for a warm start)."""
+        raise NotImplementedError
 
 
 class PathFollower:
@@ -438,7 +590,6 @@ def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg
     if plan.trivial:
         res.messages.append(f"step {res.steps}: {plan.message}")
     elif not plan.exact:
-        res.n_approximate += 1
         why = plan.message or "goal not reached"
         msg = (f"step {res.steps}: plan {k} is {plan.status.value}: {why}"
                "; following it towards the closest reachable latent")

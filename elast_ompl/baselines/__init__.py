@@ -4,8 +4,9 @@ CPC-CEM and CPC-Collocation plan with the same model as ELAST (numpy only, any
 LatentModel); CPC-GCBC and visual GCBC wrap a goal-conditioned policy trained by
 ``training.train_gcbc`` / ``training.train_visual_gcbc``::
 
-    from elast_ompl.baselines import CEMController, run_baseline_episode
-    episode = run_baseline_episode(env, model, goal_image, CEMController(), MPCCfg(n_max=100))
+    from elast_ompl import MPCCfg, run_episode
+    from elast_ompl.baselines import CEMController
+    episode = run_episode(env, model, goal_image, MPCCfg(n_max=100), planner=CEMController())
 
 OMPL's stock control planners (rrt, est, kpiece1) are in ``elast_ompl.plan_with``.
 """
@@ -17,13 +18,12 @@ from elast_ompl.baselines.controllers import (
     CollocationController,
     GoalPolicy,
     GoalPolicyController,
-    run_baseline_episode,
 )
 from elast_ompl.baselines.rollout import predict_mean_vjp, rollout_mean
 
 __all__ = ["CEMCfg", "cem_plan", "CollocationCfg", "collocation_plan", "CEMController",
            "CollocationController", "GoalPolicy", "GoalPolicyController",
-           "run_baseline_episode", "rollout_mean", "predict_mean_vjp", "BASELINE_NAMES"]
+           "rollout_mean", "predict_mean_vjp", "BASELINE_NAMES"]
 
 #: baseline names usable as ``--planner`` beside ELAST and the stock planners
 BASELINE_NAMES = ("cem", "collocation", "gcbc", "visual_gcbc")

@@ -145,7 +145,6 @@ def test_feedback_plans_around_a_wall_the_model_does_not_know(planner):
 
 
 def test_feedback_replans_a_trajectory_optimiser_on_the_corrected_model():
-    from elast_ompl.baselines import run_baseline_episode
     from elast_ompl.baselines.cem import CEMCfg
     from elast_ompl.baselines.controllers import CEMController
     from elast_ompl.feedback import FeedbackCfg
@@ -154,8 +153,8 @@ def test_feedback_replans_a_trajectory_optimiser_on_the_corrected_model():
     best_y = {}
     for fb in (None, FeedbackCfg()):
         env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6), max_steps=300)
-        res = run_baseline_episode(env, blind, env.goal_image(), cem,
-                                   MPCCfg(n_max=120, feedback=fb, keep_observations=False))
+        res = run_episode(env, blind, env.goal_image(),
+                          MPCCfg(n_max=120, feedback=fb, keep_observations=False), planner=cem)
         best_y[fb is not None] = max(i["pos"][1] for i in res.infos)
         if fb is not None:
             assert res.n_blocked >= 1 and len(res.plans) >= res.n_blocked  # one replan each

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from elast_ompl import MPCCfg
+from elast_ompl import MPCCfg, run_episode
 from elast_ompl.baselines import (
     CEMCfg,
     CEMController,
@@ -16,7 +16,6 @@ from elast_ompl.baselines import (
     collocation_plan,
     predict_mean_vjp,
     rollout_mean,
-    run_baseline_episode,
 )
 from elast_ompl.testing import FakeLatentModel, PointMassEnv
 
@@ -104,8 +103,8 @@ def test_trajectory_optimisers_ignore_the_density(fake, query):
 
 def test_cem_episode_on_point_mass(fake):
     env = PointMassEnv(start=OPEN[0], goal=OPEN[1])
-    ep = run_baseline_episode(env, fake, env.goal_image(), CEMController(SMALL_CEM),
-                              MPCCfg(n_max=40, keep_observations=False))
+    ep = run_episode(env, fake, env.goal_image(), MPCCfg(n_max=40, keep_observations=False),
+                     planner=CEMController(SMALL_CEM))
     assert ep.success and ep.planner == "cem"
     assert len(ep.plans) >= 1 and len(ep.planning_times) == len(ep.plans)
     assert ep.actions.shape == (ep.steps, 2)
@@ -114,8 +113,8 @@ def test_cem_episode_on_point_mass(fake):
 def test_collocation_controller_replans_every_n_replan(fake):
     env = PointMassEnv(start=OPEN[0], goal=(0.6, 0.6))  # across the wall's top: not reached
     ctl = CollocationController(CollocationCfg(resolution=8, iterations=50, n_replan=5))
-    ep = run_baseline_episode(env, fake, env.goal_image(), ctl,
-                              MPCCfg(n_max=20, keep_observations=False))
+    ep = run_episode(env, fake, env.goal_image(), MPCCfg(n_max=20, keep_observations=False),
+                     planner=ctl)
     assert ep.plan_steps == list(range(0, ep.steps, 5))
 
 
@@ -134,9 +133,8 @@ class _TowardsGoal:
 
 def test_goal_policy_controller_episode(fake):
     env = PointMassEnv(start=OPEN[0], goal=OPEN[1])
-    ep = run_baseline_episode(env, fake, env.goal_image(),
-                              GoalPolicyController(_TowardsGoal(fake)),
-                              MPCCfg(n_max=30, keep_observations=False))
+    ep = run_episode(env, fake, env.goal_image(), MPCCfg(n_max=30, keep_observations=False),
+                     planner=GoalPolicyController(_TowardsGoal(fake)))
     assert ep.success and ep.plans == [] and len(ep.planning_times) == ep.steps
 
 
@@ -147,14 +145,14 @@ def test_goal_policy_nan_action_is_an_error(fake):
 
     env = PointMassEnv(start=OPEN[0], goal=OPEN[1])
     with pytest.raises(FloatingPointError, match="NaN"):
-        run_baseline_episode(env, fake, env.goal_image(), GoalPolicyController(Bad(fake)),
-                             MPCCfg(n_max=5))
+        run_episode(env, fake, env.goal_image(), MPCCfg(n_max=5),
+                    planner=GoalPolicyController(Bad(fake)))
 
 
 def test_baseline_episode_checks_the_goal_image(fake):
     env = PointMassEnv()
     with pytest.raises(ValueError, match="uint8"):
-        run_baseline_episode(env, fake, np.zeros((64, 64, 3), np.float32), CEMController())
+        run_episode(env, fake, np.zeros((64, 64, 3), np.float32), planner=CEMController())
 
 
 def test_unknown_goal_policy_kind():
