@@ -112,6 +112,32 @@ def save_plan_figure(path: str | Path, model, task, episode, title: str = "") ->
     return save_figure(fig, path)
 
 
+def save_image_rows(path: str | Path, rows: list[tuple[str, np.ndarray]], n: int = 10,
+                    title: str = "") -> Path:
+    """Rows of images, each labelled (e.g. a plan's predicted frames above the frames the
+    episode observed at the same steps), at most ``n`` evenly spaced images a row."""
+    plt = pyplot()
+    width = max(1, min(n, max(len(r) for _, r in rows)))
+    fig, axes = plt.subplots(len(rows), width, figsize=(1.3 * width, 1.45 * len(rows)),
+                             squeeze=False)
+    for (label, imgs), line in zip(rows, axes):
+        pick = np.unique(np.linspace(0, len(imgs) - 1, min(width, len(imgs))).round()
+                         .astype(int)) if len(imgs) else []
+        for j, a in enumerate(line):
+            a.set_xticks([])
+            a.set_yticks([])
+            if j < len(pick):
+                a.imshow(imgs[pick[j]])
+                a.set_title(f"{pick[j]}", fontsize=7)
+            else:
+                a.axis("off")
+        line[0].set_ylabel(label, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def save_episode_gif(path: str | Path, observations: list[np.ndarray],
                      goal_image: np.ndarray, scale: int = 3, fps: int = 10) -> Path:
     """Each frame: the observation beside the goal image, upscaled."""

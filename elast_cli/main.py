@@ -132,15 +132,47 @@ def cmd_train_baseline(args) -> None:
     env_id = resolve_env(args.env)
     ds = _load_data(args.data, env_id)
     data = as_training_data(ds)
-    cfg = baseline_profile(args.profile, args.kind)
-    trainer = train_gcbc if args.kind == "gcbc" else train_visual_gcbc
     try:
-        r = trainer(data, args.model, cfg, seed=args.seed, progress=not args.quiet,
-                    overwrite=args.overwrite, threads=args.threads)
+        if args.kind == "htm":
+            from training.htm import htm_profile, train_htm
+            r = train_htm(data, args.model, htm_profile(args.profile), seed=args.seed,
+                          progress=not args.quiet, overwrite=args.overwrite,
+                          threads=args.threads)
+        elif args.kind == "planet":
+            from training.planet import planet_profile, train_planet
+            r = train_planet(data, ds.states, task_state_distance(env_id), args.model,
+                             planet_profile(args.profile), seed=args.seed,
+                             progress=not args.quiet, overwrite=args.overwrite,
+                             threads=args.threads)
+        else:
+            cfg = baseline_profile(args.profile, args.kind)
+            trainer = train_gcbc if args.kind == "gcbc" else train_visual_gcbc
+            r = trainer(data, args.model, cfg, seed=args.seed, progress=not args.quiet,
+                        overwrite=args.overwrite, threads=args.threads)
     except (BundleError, FileExistsError) as e:
         raise CommandError(str(e)) from None
     print(f"trained {args.kind} for {env_id} ({args.profile}, seed {args.seed}) -> "
           f"{r.out_dir}: {r.seconds:.0f} s")
+
+
+def task_state_distance(env_id: str):
+    """The task's state distance for batches of true states, (B, S), (B, S) -> (B,): the
+    environment's own ``state_distances`` where it has one (Metaworld's hand and objects,
+    the cable's segments), else the Euclidean distance of the leading coordinates that a
+    goal gives (the block's position, the arm's joints): what decides success
+    (``elast_cli.planning.final_distance``)."""
+    import numpy as np
+
+    import envs
+    env = envs.make(env_id)
+    try:
+        u = env.unwrapped
+        if hasattr(u, "state_distances"):
+            return u.state_distances
+        k = int(np.asarray(u.sample_task(np.random.default_rng(0), None).goal).shape[-1])
+    finally:
+        env.close()
+    return lambda a, b: np.linalg.norm(np.asarray(a)[..., :k] - np.asarray(b)[..., :k], axis=-1)
 
 
 def cmd_diagnose(args) -> None:
@@ -245,10 +277,10 @@ def _add_companion_parsers(sub) -> None:
 
     companion("train-proposal", "train the learned action proposal beside a model bundle "
               "(ELAST's --action-sampler learned)", "BUNDLE/proposal", cmd_train_proposal)
-    b = companion("train-baseline", "train a GCBC baseline beside a model bundle (appendix "
-                  "C.3 on its latents, C.7 on images)", "BUNDLE/baselines/KIND",
-                  cmd_train_baseline)
-    b.add_argument("--kind", choices=["gcbc", "visual_gcbc"], required=True)
+    b = companion("train-baseline", "train a baseline beside a model bundle: GCBC (appendix "
+                  "C.3 on its latents, C.7 on images), PlaNet (C.4; LatCo plans on it) or "
+                  "HTM (C.6)", "BUNDLE/baselines/KIND", cmd_train_baseline)
+    b.add_argument("--kind", choices=["gcbc", "visual_gcbc", "planet", "htm"], required=True)
 
 
 def _add_data_tool_parsers(sub) -> None:

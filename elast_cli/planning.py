@@ -45,8 +45,12 @@ log = logging.getLogger(__name__)
 #: CLI names -> elast_ompl planner names (OMPL planners) or baseline names (appendix C)
 PLANNER_ALIASES = {"elast": "elast", "rrt": "rrt", "est": "est", "kpiece": "kpiece1",
                    "kpiece1": "kpiece1", "cem": "cem", "collocation": "collocation",
-                   "gcbc": "gcbc", "visual_gcbc": "visual_gcbc"}
-BASELINES = ("cem", "collocation", "gcbc", "visual_gcbc")
+                   "gcbc": "gcbc", "visual_gcbc": "visual_gcbc", "planet": "planet",
+                   "latco": "latco", "htm": "htm"}
+BASELINES = ("cem", "collocation", "gcbc", "visual_gcbc", "planet", "latco", "htm")
+#: the model a baseline loads from beside the bundle (``<bundle>/baselines/<name>``)
+COMPANION_OF = {"gcbc": "gcbc", "visual_gcbc": "visual_gcbc", "planet": "planet",
+                "latco": "planet", "htm": "htm"}
 #: MPCCfg fields set on the command line (``--executor``, ``--n-replan``)
 MPC_KEYS = ("executor", "n_replan")
 
@@ -206,8 +210,11 @@ def cem_overrides(s: PlanSettings) -> dict:
 
 
 def make_controller(planner: str, model_path: Path | None, env_id: str, seed: int = 0,
-                    cem: dict | None = None, collocation: dict | None = None):
-    """The baseline controller for ``planner`` (cem, collocation, gcbc, visual_gcbc)."""
+                    cem: dict | None = None, collocation: dict | None = None,
+                    load: bool = True):
+    """The baseline controller for ``planner`` (``BASELINES``); with ``load`` False the
+    planners with a model of their own (PlaNet, LatCo, HTM) are built without it, enough
+    for the configuration a run records, and a goal policy is None."""
     from elast_ompl.baselines import (
         CEMCfg,
         CEMController,
@@ -216,17 +223,40 @@ def make_controller(planner: str, model_path: Path | None, env_id: str, seed: in
         GoalPolicyController,
     )
     short = short_name(env_id)
-    n_replan = 3 if short == "Hammer" else 25  # C.1: 3 in Hammer, 25 elsewhere
+    n_replan = 3 if short == "Hammer" else 25  # C.1, C.4: 3 in Hammer, 25 elsewhere
+    path = Path(model_path) if model_path else default_model_path(env_id)
+    from training import BundleError
     try:
         if planner == "cem":
             return CEMController(CEMCfg(n_replan=n_replan, seed=seed, **(cem or {})))
         if planner == "collocation":
             return CollocationController(CollocationCfg(n_replan=n_replan,
                                                         **(collocation or {})))
+        if planner in ("planet", "latco"):
+            from elast_ompl.baselines.planet import (
+                LatCoCfg,
+                LatCoController,
+                PlaNetController,
+                PlaNetPlanCfg,
+            )
+            from training.planet import load_planet
+            world = load_planet(path, env_id=env_id) if load else None
+            if planner == "planet":
+                return PlaNetController(world=world, cfg=PlaNetPlanCfg(
+                    n_replan=n_replan, seed=seed, **(cem or {})))
+            return LatCoController(world=world, cfg=LatCoCfg(n_replan=n_replan, seed=seed))
+        if planner == "htm":
+            from elast_ompl.baselines.htm import HTMController, HTMPlanCfg
+            from training.htm import load_htm
+            memory = load_htm(path, env_id=env_id) if load else None
+            return HTMController(memory, HTMPlanCfg(seed=seed))  # C.6: replans every 10
     except ValueError as e:
         raise UsageError(str(e)) from None
-    from training import BundleError, load_goal_policy
-    path = Path(model_path) if model_path else default_model_path(env_id)
+    except BundleError as e:
+        raise CommandError(str(e)) from None
+    if not load:
+        return None
+    from training import load_goal_policy
     try:
         return GoalPolicyController(load_goal_policy(path, planner, env_id=env_id))
     except BundleError as e:
@@ -304,7 +334,8 @@ def recorded_cfg(controller, mpc) -> dict:
     if controller is not None and not hasattr(controller, "cfg"):
         return {}
     own = dataclasses.asdict(controller.cfg if controller is not None else mpc.planner)
-    fb = None if mpc.feedback is None else dataclasses.asdict(mpc.feedback)
+    applies = controller is None or getattr(controller, "feedback_mode", None) is not None
+    fb = None if mpc.feedback is None or not applies else dataclasses.asdict(mpc.feedback)
     out = {**own, "mpc_feedback": fb}
     if controller is None:  # the tree planners' executor (a baseline executes its own)
         out["mpc_executor"] = mpc.executor
@@ -345,8 +376,9 @@ def build_planning(s: PlanSettings, *, keep_observations: bool = False,
     _check_ablation(planner, s)
     model = _load_model(s, env_id) if load else None
     controller = None
-    if planner in ("cem", "collocation") or (load and planner in BASELINES):
-        controller = make_controller(planner, s.model, env_id, s.seed, cem_overrides(s))
+    if planner in BASELINES:
+        controller = make_controller(planner, s.model, env_id, s.seed, cem_overrides(s),
+                                     load=load)
     cfg = mpc_cfg(env_id, s.n_iter, s.time_limit, s.seed, keep_observations=keep_observations,
                   feedback=s.feedback, shortcut=s.shortcut, **planner_overrides(s))
     model_path = Path(s.model) if s.model else default_model_path(env_id)
@@ -409,6 +441,8 @@ def cmd_plan(args) -> None:
     fig = save_plan_figure(out / f"plan_{args.planner}.png", run.model, task, ep,
                            title=f"{short_name(env_id)} {task.difficulty}, {args.planner}")
     gif = save_episode_gif(out / f"episode_{args.planner}.gif", ep.observations, task.goal_image)
+    extra = plan_images_figure(out / f"plan_{args.planner}_images.png", run.controller, ep,
+                               f"{short_name(env_id)} {task.difficulty}, {args.planner}")
     summary = {"env_id": env_id, "planner": planner, "seed": args.seed, "case": args.case,
                "case_seed": case_seed,
                "difficulty": task.difficulty, "success": ep.success, "steps": ep.steps,
@@ -416,7 +450,8 @@ def cmd_plan(args) -> None:
                "planning_times_s": ep.planning_times, "n_plans": len(ep.plans),
                "n_approximate": ep.n_approximate, "n_stalls": ep.n_stalls,
                "n_blocked": ep.n_blocked, "messages": ep.messages,
-               "picture": str(fig), "gif": str(gif)}
+               "picture": str(fig), "gif": str(gif),
+               **({"plan_images": str(extra)} if extra else {})}
     write_json(out / f"summary_{args.planner}.json", summary)
     which = f"seed {args.seed}" + ("" if args.case is None else f" case {args.case}")
     print(f"{short_name(env_id)} {task.difficulty} {which}, {args.planner}: "
@@ -427,6 +462,28 @@ def cmd_plan(args) -> None:
     for m in ep.messages:
         print(f"  note: {m}")
     print(f"  picture: {fig}\n  gif: {gif}")
+    if extra:
+        print(f"  planned images: {extra}")
+
+
+def plan_images_figure(path: Path, controller, ep, title: str) -> Path | None:
+    """For a planner that plans in images (PlaNet and LatCo: the decoder's open-loop
+    predictions; HTM: the waypoint images), the first plan's images; for PlaNet and LatCo
+    above the frames the episode observed at the same steps while it executed that plan
+    (up to the second plan, or the episode's end), the same columns in both rows. None for
+    the other planners."""
+    images = getattr(controller, "plan_images", None)
+    if not images:
+        return None
+    from elast_cli.figures import save_image_rows
+    first = images[0]
+    if controller.name == "htm":  # waypoints do not line up with steps
+        return save_image_rows(path, [("first plan: waypoints", first)],
+                               title=f"{title}: first plan")
+    executed = ep.plan_steps[1] if len(ep.plan_steps) > 1 else ep.steps
+    n = min(len(first), executed + 1, len(ep.observations))
+    rows = [("predicted (open loop)", first[:n]), ("observed", np.asarray(ep.observations[:n]))]
+    return save_image_rows(path, rows, title=f"{title}: first plan, steps 0-{n - 1}")
 
 
 # --- elast evaluate ---------------------------------------------------------------
@@ -574,13 +631,18 @@ def _check_ablation(planner: str, s: PlanSettings) -> None:
     if s.ablation and planner in BASELINES:
         raise UsageError(f"--ablation changes ELAST's planner; it does not apply to "
                          f"the {planner} baseline")
-    if s.action_sampler is not None and planner in ("collocation", "gcbc", "visual_gcbc"):
+    if s.action_sampler is not None and planner in BASELINES and planner != "cem":
         raise UsageError(f"--action-sampler picks the actions of ELAST's expansions, the "
-                         f"stock planners' controls and CEM's first population; the "
-                         f"{planner} baseline samples no actions")
+                         f"stock planners' controls and CPC-CEM's first population; the "
+                         f"{planner} baseline samples no actions from the model's proposal")
     if s.proposal_uniform_fraction is not None and planner in BASELINES:
         raise UsageError(f"--proposal-uniform-fraction mixes the tree planners' expansion "
                          f"actions; it does not apply to the {planner} baseline")
+    cem_flags = [f for f in ("cem_iterations", "cem_horizon", "cem_candidates", "cem_elite")
+                 if getattr(s, f) is not None]
+    if cem_flags and planner not in ("elast", "rrt", "est", "kpiece1", "cem", "planet"):
+        raise UsageError(f"--{cem_flags[0].replace('_', '-')} sets the CEM of the cem and "
+                         f"planet baselines; the {planner} baseline runs no CEM")
     for flag in ("control_duration", "step_cost", "executor", "n_replan"):
         if getattr(s, flag) is not None and planner in BASELINES:
             raise UsageError(f"--{flag.replace('_', '-')} applies to the tree planners (ELAST, "
@@ -606,8 +668,8 @@ def _case_log_settings(run: Planning, cases: int, first_case: int) -> dict:
     """What an evaluation's case log must match to be resumed: the settings, the cases and
     the checksums of the model and of the companion (baseline, proposal) it plans with."""
     s, planner, model_path = run.settings, run.planner, run.model_path
-    baseline_sha = (bundle_sha(model_path / "baselines" / planner)
-                    if planner in GOAL_POLICIES else None)
+    baseline_sha = (bundle_sha(model_path / "baselines" / COMPANION_OF[planner])
+                    if planner in COMPANION_OF else None)
     settings = {"env_id": run.env_id, "planner": planner, "model": str(model_path),
                 "model_sha256": bundle_sha(model_path), "baseline_sha256": baseline_sha,
                 "difficulty": run.difficulty,

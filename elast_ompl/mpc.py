@@ -45,6 +45,9 @@ from elast_ompl.protocols import Calibration, LatentModel
 __all__ = ["EXECUTORS", "Controller", "Episode", "EpisodeResult", "MPCCfg", "SequenceController",
            "TreeController", "check_image", "controller_named", "run_episode"]
 
+#: how execution feedback corrects a controller's model (``Controller.feedback_mode``)
+FEEDBACK_MODES = ("density", "stay_put", None)
+
 #: how the MPC loop picks a step's action (``MPCCfg.executor``)
 EXECUTORS = ("policy", "plan")
 
@@ -350,6 +353,9 @@ def run_episode(env, model: LatentModel, goal_image: np.ndarray, cfg: MPCCfg = M
         check_image(context_image, "context_image")
     model = model.bind_context(context_image)
     mode = getattr(controller, "feedback_mode", None)
+    if mode not in FEEDBACK_MODES:
+        raise ValueError(f"{controller.name}: feedback_mode must be one of {FEEDBACK_MODES}, "
+                         f"got {mode!r}")
     feedback = cfg.feedback is not None and mode is not None
     if feedback:
         model = FeedbackModel(model, cfg.feedback, stay_put=mode == "stay_put")

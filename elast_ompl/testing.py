@@ -21,8 +21,12 @@ protocol checker for any LatentModel.
 * ``PointMassEnv``: the world behind the gymnasium API (image observations,
   ``info["success"]``), so MPC runs without a simulator.
 * ``check_latent_model``: checks any model against ``elast_ompl.protocols.LatentModel``.
+* ``FakeRSSMWorld``: a PlaNet-like world model whose RSSM is the point mass itself (for
+  PlaNet's and LatCo's planners); ``FakeHTMMemory``: an HTM-like memory on it (for HTM's
+  planner).
 
-numpy only; nothing here imports gymnasium, torch or ompl.
+numpy only, except ``FakeRSSMWorld``, which imports torch when it is made; nothing here
+imports gymnasium or ompl.
 """
 
 from __future__ import annotations
@@ -714,3 +718,87 @@ def _time_calls(model, z: np.ndarray, act: np.ndarray, reps: int = 20) -> dict[i
             model.log_density(zb, zb)
         out[b] = (time.perf_counter() - t0) / reps / b * 1e6
     return out
+
+
+class FakeRSSMWorld:
+    """A PlaNet-like world model whose RSSM is the point mass itself, for tests of the
+    planners on it (``elast_ompl.baselines.planet``): the deterministic state h is the
+    position (the prior moves it by ``step * a``, no wall), the stochastic state one zero,
+    the reward the negative distance of h to the goal's position; images are
+    ``PointMassWorld`` renders, read back with ``positions_from_images``. Torch is
+    imported on construction."""
+
+    kind = "planet"
+
+    def __init__(self, world: PointMassWorld = PointMassWorld()):
+        import torch
+        self._torch, self.world = torch, world
+        self.action_low = -np.ones(2, np.float32)
+        self.action_high = np.ones(2, np.float32)
+        self.action_dim, self.has_context = 2, False
+        self.net = _FakeRSSMNet(world.step, torch)
+        self.observed_actions: list = []  # every ``observe`` call's action, in order
+
+    def initial(self):
+        t = self._torch
+        return t.zeros(1, 2), t.zeros(1, 1)
+
+    def embed(self, image: np.ndarray, context=None):
+        p = self.world.positions_from_images(np.asarray(image)[None])
+        return self._torch.from_numpy(p.astype(np.float32))
+
+    def goal(self, image: np.ndarray, context=None):
+        return self.embed(image)
+
+    def observe(self, state, action, image, context=None):
+        self.observed_actions.append(None if action is None else np.array(action))
+        return self.embed(image), self._torch.zeros(1, 1)
+
+    def decode(self, feat) -> np.ndarray:
+        return self.world.render(np.asarray(feat[:, :2].detach().numpy(), np.float64))
+
+
+class _FakeRSSMNet:
+    def __init__(self, step: float, torch):
+        self.step, self.torch = step, torch
+
+    def prior(self, state, action, sample: bool = False):
+        h, s = state
+        h = self.torch.clamp(h + self.step * self.torch.clamp(action, -1, 1), -1, 1)
+        mean = self.torch.zeros_like(s)
+        return (h, mean), mean, mean + 1.0
+
+    def reward(self, feat, goal):
+        return -self.torch.linalg.norm(feat[:, :2] - goal[:, :2], dim=-1)
+
+
+class FakeHTMMemory:
+    """An HTM-like memory on the point mass, for tests of the HTM planner: hallucinations
+    are renders of uniform positions, the connectivity score of two images is
+    ``-(distance / world.step)^2`` between their positions (edges up to two steps apart,
+    one step is "near"; the wall is not seen), the inverse model steers straight at the
+    target's position."""
+
+    kind = "htm"
+
+    def __init__(self, world: PointMassWorld = PointMassWorld()):
+        self.world = world
+        self.action_low = -np.ones(2, np.float32)
+        self.action_high = np.ones(2, np.float32)
+        self.edge_logit, self.near_logit = -4.0, -1.0
+        self.has_context = False
+
+    def hallucinate(self, n: int, context, seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        return self.world.render(rng.uniform(-0.95, 0.95, (n, 2)))
+
+    def embed(self, images: np.ndarray, context=None) -> np.ndarray:
+        return self.world.positions_from_images(np.asarray(images))
+
+    def logits(self, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+        d = np.linalg.norm(e1[:, None] - e2[None], axis=-1)
+        return -(d / self.world.step) ** 2
+
+    def act(self, image: np.ndarray, target: np.ndarray, context=None) -> np.ndarray:
+        p, q = self.embed(np.stack([image, target]))
+        return np.clip((q - p) / self.world.step, -1, 1).astype(np.float32)

@@ -113,11 +113,16 @@ def dataset_latents(model: TrainedLatentModel, data: TrainingData,
 
 def finish_companion(out: Path, work: Path, net: torch.nn.Module, fmt: str, cfg, seed: int,
                      model: TrainedLatentModel, parent_sha: str, data: TrainingData,
-                     r: FitResult, t0: float, **extra) -> CompanionResult:
-    """Write the weights, the metrics and (last) the sealed config.json; drop the work dir."""
+                     r: FitResult, t0: float, *, half: bool = False,
+                     **extra) -> CompanionResult:
+    """Write the weights, the metrics and (last) the sealed config.json; drop the work dir.
+    ``half``: store float weights as float16 (a big image model; loading casts them back)."""
     kind = r.stage
     weights = out / "weights.pt"
-    atomic_torch_save(net.state_dict(), weights)
+    state = net.state_dict()
+    if half:
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+    atomic_torch_save(state, weights)
     (out / "metrics").mkdir(exist_ok=True)
     for f in work.glob("*.csv"):
         shutil.copy(f, out / "metrics" / f.name)

@@ -100,21 +100,23 @@ def prepare_work_dir(work: Path, stamp: dict, overwrite: bool,
 
 def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], iterations: int,
         lr: float, work_dir: Path, *, checkpoint_every: int = 500, progress: bool = True,
-        log_every: int = 10) -> FitResult:
+        log_every: int = 10, grad_clip: float | None = None, eps: float = 1e-8) -> FitResult:
     """Train ``module`` with Adam for ``iterations`` steps of ``step(it) -> (loss, metrics)``.
 
     Checkpoints (module, optimiser, iteration, RNG states) go to ``work_dir/<stage>.ckpt``;
     a second call with the same arguments resumes from there. Metrics go to
     ``work_dir/<stage>.csv``. A non-finite loss stops training with a clear error.
+    ``grad_clip``: clip the gradient's norm to it (None: no clipping); ``eps``: Adam's.
     """
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     ckpt, csv_path = work_dir / f"{stage}.ckpt", work_dir / f"{stage}.csv"
-    opt = torch.optim.Adam(module.parameters(), lr=lr)
-    start, earlier = 0, 0.0
+    opt = torch.optim.Adam(module.parameters(), lr=lr, eps=eps)
+    start, earlier, resumed_metrics = 0, 0.0, {}
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
         earlier = float(state.get("seconds", 0.0))
+        resumed_metrics = dict(state.get("metrics", {}))
         module.load_state_dict(state["module"])
         opt.load_state_dict(state["opt"])
         torch.set_rng_state(state["torch_rng"])
@@ -126,9 +128,11 @@ def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], itera
     def save(it: int) -> None:
         atomic_torch_save({"module": module.state_dict(), "opt": opt.state_dict(),
                            "torch_rng": torch.get_rng_state(), "it": it,
-                           "seconds": earlier + time.perf_counter() - t0}, ckpt)
+                           "seconds": earlier + time.perf_counter() - t0,
+                           "metrics": metrics}, ckpt)
 
-    t0, metrics = time.perf_counter(), {}
+    # a stage resumed after its last iteration keeps the metrics it finished with
+    t0, metrics = time.perf_counter(), resumed_metrics
     module.train()
     fh = open(csv_path, "a", newline="")
     writer = None
@@ -143,6 +147,8 @@ def fit(stage: str, module: torch.nn.Module, step: Callable[[int], tuple], itera
                     f"learning rate ({lr}) or check the data for NaNs")
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(module.parameters(), grad_clip)
             opt.step()
             if it % log_every == 0 or it == iterations - 1:
                 row = {"it": it, "loss": round(loss.item(), 6),

@@ -20,7 +20,7 @@ from functools import cached_property
 from pathlib import Path
 
 from elast_cli.common import MODELS_DIR
-from elast_cli.planning import PlanSettings
+from elast_cli.planning import COMPANION_OF, PlanSettings
 from training.paths import DATA_DIR
 from training.paths import REPO_ROOT as REPO
 
@@ -45,10 +45,12 @@ TASK_GROUPS: dict[str, tuple[str, ...]] = {
     "arm, Metaworld and cable tasks": ("PlanarArm", "Reach", "Button", "Drawer", "Hammer",
                                        "Cable", "CableParam"),
 }
-MAIN_METHODS = ("elast", "cem", "collocation", "gcbc", "visual_gcbc", "rrt", "est", "kpiece")
+MAIN_METHODS = ("elast", "cem", "collocation", "gcbc", "visual_gcbc", "planet", "latco",
+                "htm", "rrt", "est", "kpiece")
 METHOD_TITLES = {"elast": "ELAST", "cem": "CPC-CEM", "collocation": "CPC-Collocation",
-                 "gcbc": "CPC-GCBC", "visual_gcbc": "Visual GCBC", "rrt": "OMPL RRT",
-                 "est": "OMPL EST", "kpiece": "OMPL KPIECE1"}
+                 "gcbc": "CPC-GCBC", "visual_gcbc": "Visual GCBC", "planet": "PlaNet",
+                 "latco": "LatCo", "htm": "HTM", "rrt": "OMPL RRT", "est": "OMPL EST",
+                 "kpiece": "OMPL KPIECE1"}
 #: ablation -> (tasks, title); D.1 on BlockS medium and hard, D.2-D.5 on the block tasks
 #: the appendix shows them on (BlockS-hard, BlockAsym)
 ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
@@ -151,10 +153,11 @@ class Cell:
 
     @property
     def baseline(self) -> str | None:
-        """The companion model the cell needs beside its bundle: a GCBC baseline, or the
-        action proposal ("proposal") of a learned-sampler variant; None."""
-        if self.method in ("gcbc", "visual_gcbc"):
-            return self.method
+        """The companion model the cell needs beside its bundle: a baseline's own model
+        (GCBC, visual GCBC, PlaNet: LatCo plans on PlaNet's; HTM), or the action proposal
+        ("proposal") of a learned-sampler variant; None."""
+        if self.method in COMPANION_OF:
+            return COMPANION_OF[self.method]
         return "proposal" if self.variant in SAMPLER_VARIANTS else None
 
     @cached_property

@@ -1,8 +1,10 @@
-"""The paper's baselines on the ELAST latent space (appendix C), as MPC controllers.
+"""The paper's baselines (appendix C), as MPC controllers (``elast_ompl.mpc.Controller``).
 
 CPC-CEM and CPC-Collocation plan with the same model as ELAST (numpy only, any
 LatentModel); CPC-GCBC and visual GCBC wrap a goal-conditioned policy trained by
-``training.train_gcbc`` / ``training.train_visual_gcbc``::
+``training.train_gcbc`` / ``training.train_visual_gcbc``; PlaNet and LatCo
+(``elast_ompl.baselines.planet``, torch) plan on ``training.planet``'s model, HTM
+(``elast_ompl.baselines.htm``) with ``training.htm``'s memory::
 
     from elast_ompl import MPCCfg, run_episode
     from elast_ompl.baselines import CEMController
@@ -26,4 +28,4 @@ __all__ = ["CEMCfg", "cem_plan", "CollocationCfg", "collocation_plan", "CEMContr
            "rollout_mean", "predict_mean_vjp", "BASELINE_NAMES"]
 
 #: baseline names usable as ``--planner`` beside ELAST and the stock planners
-BASELINE_NAMES = ("cem", "collocation", "gcbc", "visual_gcbc")
+BASELINE_NAMES = ("cem", "collocation", "gcbc", "visual_gcbc", "planet", "latco", "htm")

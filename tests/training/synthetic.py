@@ -34,16 +34,18 @@ def dot_dataset(n_episodes: int = 40, horizon: int = 10, seed: int = 0,
     actions = rng.uniform(-1, 1, (n_episodes, horizon, 2)).astype(np.float32)
     ctx_index = rng.integers(0, n_contexts, n_episodes) if n_contexts else None
     ctx_params = rng.uniform(-0.5, 0.5, n_contexts) if n_contexts else None
+    states = np.empty((n_episodes, horizon + 1, 2), np.float32)
     for i in range(n_episodes):
         p = rng.uniform(-0.8, 0.8, 2)
         wall = None if ctx_index is None else ctx_params[ctx_index[i]]
         for t in range(horizon + 1):
             obs[i, t] = render_dot(p, wall_x=wall)
+            states[i, t] = p
             if t < horizon:
                 p = np.clip(p + 0.1 * actions[i, t], -0.95, 0.95)
     ctx_images = None
     if n_contexts:
         ctx_images = np.stack([render_dot(np.array([5.0, 5.0]), wall_x=w) for w in ctx_params])
-    return SimpleNamespace(obs=obs, actions=actions, context_index=ctx_index,
+    return SimpleNamespace(obs=obs, actions=actions, states=states, context_index=ctx_index,
                            context_images=ctx_images, env_id="synthetic/Dot-v0",
                            meta={"env_id": "synthetic/Dot-v0", "seed": seed})

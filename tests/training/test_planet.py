@@ -1,0 +1,118 @@
+"""Training tier: PlaNet (appendix C.4) trains beside a bundle on states' reward labels,
+is stored sealed, loads for planning, resumes, and refuses what is not its own."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from tests.training.synthetic import dot_dataset
+from training import BundleError
+from training.planet import (
+    PlaNetCfg,
+    d_scale_of,
+    load_planet,
+    planet_dir,
+    planet_profile,
+    train_planet,
+)
+
+pytestmark = pytest.mark.training
+
+
+def _euclid(a, b):
+    return np.linalg.norm(np.asarray(a) - np.asarray(b), axis=-1)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, tiny_bundle, dot_data):
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("planet") / "b"
+    shutil.copytree(tiny_bundle, out, ignore=shutil.ignore_patterns("baselines"))
+    states = dot_dataset(30, 8, seed=0).states
+    r = train_planet(dot_data, states, _euclid, out, planet_profile("tiny"), progress=False)
+    return out, r, states
+
+
+def test_profiles():
+    assert planet_profile("quick").iterations == 3000
+    assert planet_profile("paper").iterations == 30000
+    assert planet_profile("quick").deter == 200 and planet_profile("quick").stoch == 30
+    with pytest.raises(ValueError, match="profile"):
+        planet_profile("huge")
+    with pytest.raises(ValueError, match="recon_share"):
+        PlaNetCfg(recon_share=0.0)
+
+
+def test_reward_scale_is_the_median_pair_distance():
+    states = dot_dataset(10, 4, seed=2).states
+    d = d_scale_of(states, _euclid)
+    flat = states.reshape(-1, 2)
+    rng = np.random.default_rng(0)
+    i, j = rng.integers(0, len(flat), (2, 4000))
+    assert d == pytest.approx(np.median(_euclid(flat[i], flat[j])))
+
+
+def test_train_store_and_load(trained, dot_data):
+    bundle, r, _ = trained
+    out = planet_dir(bundle)
+    conf = json.loads((out / "config.json").read_text())
+    assert conf["kind"] == "planet" and conf["d_scale"] > 0
+    assert not (out / ".work").exists() and (out / "metrics" / "planet.csv").exists()
+    assert {"recon", "kl", "reward_mse"} <= set(r.final_metrics)
+    world = load_planet(bundle, env_id="synthetic/Dot-v0")
+    state = world.observe(world.initial(), None, dot_data.obs[0, 0])
+    state = world.observe(state, dot_data.actions[0, 0], dot_data.obs[0, 1])
+    img = world.decode(torch.cat(state, -1))
+    assert img.shape == (1, 64, 64, 3) and img.dtype == np.uint8
+    g = world.goal(dot_data.obs[0, -1])
+    assert np.isfinite(world.net.reward(torch.cat(state, -1), g).numpy()).all()
+
+
+def test_retraining_needs_overwrite_and_a_wrong_states_array_is_refused(trained, dot_data):
+    bundle, _, states = trained
+    with pytest.raises(FileExistsError, match="overwrite"):
+        train_planet(dot_data, states, _euclid, bundle, planet_profile("tiny"),
+                     progress=False)
+    with pytest.raises(ValueError, match="states"):
+        train_planet(dot_data, states[:, :3], _euclid, bundle, planet_profile("tiny"),
+                     progress=False, overwrite=True)
+
+
+def test_an_interrupted_run_resumes(tmp_path, tiny_bundle, dot_data, monkeypatch):
+    torch.set_num_threads(1)
+    out = tmp_path / "b"
+    shutil.copytree(tiny_bundle, out, ignore=shutil.ignore_patterns("baselines"))
+    states = dot_dataset(30, 8, seed=0).states
+    cfg = PlaNetCfg(**{**planet_profile("tiny").__dict__, "iterations": 20})
+    import training.planet as planet_mod
+    real_fit = planet_mod.fit
+
+    def interrupted(stage, net, step, iterations, lr, work, **kw):
+        real_fit(stage, net, step, 10, lr, work, **kw)  # checkpoints at 10, then "Ctrl-C"
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(planet_mod, "fit", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_planet(dot_data, states, _euclid, out, cfg, progress=False)
+    monkeypatch.setattr(planet_mod, "fit", real_fit)
+    assert (planet_dir(out) / ".work" / "planet.ckpt").exists()
+    assert not (planet_dir(out) / "config.json").exists()
+    with pytest.raises(BundleError, match="interrupted"):
+        load_planet(out)
+    r = train_planet(dot_data, states, _euclid, out, cfg, progress=False)
+    assert r.resumed_from == 10 and r.iterations == 20
+    load_planet(out)
+
+
+def test_a_planet_of_another_bundle_is_refused(trained, tmp_path, tiny_ctx_bundle):
+    bundle, _, _ = trained
+    other = tmp_path / "other"
+    shutil.copytree(tiny_ctx_bundle, other, ignore=shutil.ignore_patterns("baselines"))
+    shutil.copytree(planet_dir(bundle), planet_dir(other))
+    with pytest.raises(BundleError, match="beside another model"):
+        load_planet(other)

@@ -1,0 +1,364 @@
+"""Hallucinative Topological Memory (appendix C.6), trained offline on a task's dataset.
+
+Three nets, trained one after the other beside a bundle, like the GCBC baselines:
+
+- a conditional VAE that hallucinates observations: q(u | o, c) and p(o | u, c) with an
+  8-d Gaussian u, conditioned on the context image c in parameterised tasks (a blank image
+  elsewhere: then it is a plain VAE of the task's one scene); trained by the ELBO
+  (squared error on the normalised image, KL with weight ``beta``);
+- a contrastive connectivity model: f(o, o') = e(o)^T W e(o') with e the appendix Table 2
+  CNN to 16 dimensions (reading the context too where there is one), trained by InfoNCE
+  with o' = o_{t+k}, k ~ U{1..max_gap}, against the batch's other pairs: it scores whether
+  o' is a short step from o;
+- an inverse model a = g(o, o'), the visual GCBC net (Table 2 CNN on both images) regressed
+  on the data action of pairs one to ``max_gap`` steps apart: it drives the system to the
+  next waypoint image.
+
+After training, the connectivity score is calibrated on pairs of the data (``calibrate``):
+``edge_logit`` is the ``edge_quantile`` quantile of the positive pairs' scores (a pair
+scoring above it is connected), ``near_logit`` their median. The planner
+(``elast_ompl.baselines.htm``) builds its graph with them.
+
+Stored as ``<bundle>/baselines/htm/`` (config.json sealed, weights.pt, metrics/*.csv);
+training resumes from ``htm/.work`` (each net is a stage of its own), config.json last.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from training.bundle import BundleError, read_json_object, short_env
+from training.companions import (
+    CompanionResult,
+    cfg_from_dict,
+    finish_companion,
+    load_state,
+    parent_bundle,
+    read_companion,
+    start_companion,
+)
+from training.data import TrainingData
+from training.fit import FitResult, fit, torch_threads
+from training.models import ImageNormaliser, VisualGCBCPolicy
+from training.nets import ConvDecoder, ConvEncoder
+
+__all__ = ["HTM_FORMAT", "HTMCfg", "htm_profile", "HTMNets", "HTMMemory", "train_htm",
+           "load_htm", "htm_dir"]
+
+log = logging.getLogger(__name__)
+
+HTM_FORMAT = "elast-htm/1"
+
+
+@dataclass(frozen=True)
+class HTMCfg:
+    """HTM's nets and budgets.
+
+    Attributes:
+        latent_dim: the CVAE's u. Too small: hallucinations blur the agent's position;
+            too big: samples from the prior fall off the data's images.
+        beta: the CVAE's KL weight (1: the ELBO).
+        connect_dim: the connectivity model's embedding (16, as the CPC latent).
+        max_gap: positive pairs and inverse-model pairs are 1 to max_gap steps apart.
+        batch_size, lr: for each of the three nets.
+        cvae_iterations, connect_iterations, inverse_iterations: their budgets (quick:
+            1500 each, the encoder's quick budget; paper: 10000).
+        edge_quantile: a pair scoring above this quantile of the positive pairs' scores
+            is an edge of the graph. Too low: shortcuts between far images (what the
+            appendix saw); too high: start and goal disconnected.
+        calibration_pairs: positive and negative pairs of the data the thresholds and the
+            AUC are computed on.
+    """
+
+    latent_dim: int = 8
+    beta: float = 1.0
+    connect_dim: int = 16
+    max_gap: int = 1
+    batch_size: int = 64
+    lr: float = 3e-4
+    cvae_iterations: int = 1500
+    connect_iterations: int = 1500
+    inverse_iterations: int = 1500
+    edge_quantile: float = 0.1
+    calibration_pairs: int = 512
+
+    def __post_init__(self) -> None:
+        if min(self.latent_dim, self.connect_dim, self.max_gap, self.batch_size,
+               self.cvae_iterations, self.connect_iterations, self.inverse_iterations) < 1:
+            raise ValueError("invalid HTMCfg: sizes and budgets must be positive")
+        if not 0 < self.edge_quantile < 1:
+            raise ValueError("invalid HTMCfg: edge_quantile must be in (0, 1)")
+
+
+def htm_profile(name: str) -> HTMCfg:
+    """The ``quick``, ``paper`` (or test-only ``tiny``) HTM config."""
+    if name == "tiny":
+        return HTMCfg(batch_size=8, cvae_iterations=20, connect_iterations=20,
+                      inverse_iterations=20, calibration_pairs=32)
+    if name not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
+    n = 1500 if name == "quick" else 10000
+    return HTMCfg(cvae_iterations=n, connect_iterations=n, inverse_iterations=n)
+
+
+def htm_dir(bundle_dir: str | Path) -> Path:
+    return Path(bundle_dir) / "baselines" / "htm"
+
+
+class HTMNets(nn.Module):
+    """The CVAE, the connectivity model and the inverse model, with their normalisers."""
+
+    def __init__(self, cfg: HTMCfg, action_dim: int, mean_image: np.ndarray,
+                 pixel_std: float, context_mean: np.ndarray | None):
+        super().__init__()
+        self.cfg, self.has_context = cfg, context_mean is not None
+        self.norm = ImageNormaliser(mean_image, pixel_std)
+        self.ctx_norm = ImageNormaliser(context_mean if self.has_context
+                                        else np.zeros_like(mean_image))
+        self.q = ConvEncoder(6, 2 * cfg.latent_dim)
+        self.cond = ConvEncoder(3, 32)
+        self.p = ConvDecoder(cfg.latent_dim + 32, 3)
+        self.e = ConvEncoder(6 if self.has_context else 3, cfg.connect_dim)
+        self.w = nn.Parameter(torch.eye(cfg.connect_dim))
+        self.inverse = VisualGCBCPolicy(action_dim, mean_image, pixel_std, context_mean)
+
+    def _cond_images(self, context: torch.Tensor | None, b: int) -> torch.Tensor:
+        if context is None:
+            return torch.zeros(b, 3, 64, 64)
+        return self.ctx_norm(context)
+
+    # -- the CVAE ---------------------------------------------------------------------
+    def cvae_loss(self, images: torch.Tensor, context: torch.Tensor | None):
+        x = self.norm(images)
+        c = self._cond_images(context, len(x))
+        mu, logvar = self.q(torch.cat([x, c], 1)).chunk(2, -1)
+        logvar = logvar.clamp(-10, 10)
+        u = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        recon = (self.p(torch.cat([u, self.cond(c)], -1)) - x).pow(2).sum((1, 2, 3)).mean()
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(-1).mean()
+        return recon + self.cfg.beta * kl, {"recon": recon.item(), "kl": kl.item()}
+
+    def hallucinate(self, n: int, context: torch.Tensor | None,
+                    generator: torch.Generator) -> torch.Tensor:
+        """n images (n, 64, 64, 3) uint8 from the prior, given one context (1, 64, 64, 3)."""
+        c = self._cond_images(context, 1).expand(n, -1, -1, -1)
+        u = torch.randn((n, self.cfg.latent_dim), generator=generator)
+        x = self.p(torch.cat([u, self.cond(c[:1]).expand(n, -1)], -1))
+        img = (x / self.norm.scale + self.norm.mean).clamp(0, 1).mul(255).round()
+        return img.permute(0, 2, 3, 1).to(torch.uint8)
+
+    # -- the connectivity model --------------------------------------------------------
+    def embed(self, images: torch.Tensor, context: torch.Tensor | None) -> torch.Tensor:
+        x = self.norm(images)
+        if self.has_context:
+            x = torch.cat([x, self.ctx_norm(context)], 1)
+        return self.e(x)
+
+    def logits(self, e1: torch.Tensor, e2: torch.Tensor) -> torch.Tensor:
+        """(B1, d), (B2, d) embeddings -> (B1, B2) scores f(o_i, o'_j)."""
+        return e1 @ self.w @ e2.T
+
+    def connect_loss(self, a: torch.Tensor, b: torch.Tensor, context: torch.Tensor | None):
+        lg = self.logits(self.embed(a, context), self.embed(b, context))
+        target = torch.arange(len(lg))
+        nce = F.cross_entropy(lg, target)
+        return nce, {"infonce": nce.item(),
+                     "top1": (lg.argmax(1) == target).float().mean().item()}
+
+
+def _pairs(data: TrainingData, batch: int, max_gap: int):
+    """(episode, t, t + k) of ``batch`` pairs k ~ U{1..max_gap} apart."""
+    n, T = data.n_episodes, data.horizon
+    ep = torch.randint(0, n, (batch,)).numpy()
+    k = torch.randint(1, max_gap + 1, (batch,)).numpy()
+    t = (torch.rand(batch).numpy() * (T + 1 - k)).astype(np.int64)
+    return ep, t, t + k
+
+
+def _ctx(data: TrainingData, ep: np.ndarray) -> torch.Tensor | None:
+    c = data.context_of(ep)
+    return None if c is None else torch.from_numpy(c)
+
+
+def _single_context_groups(data: TrainingData, batch: int, max_gap: int):
+    """Pairs whose episodes share one context (InfoNCE negatives of the same scene)."""
+    if data.context_index is None:
+        return _pairs(data, batch, max_gap)
+    ids = np.unique(data.context_index)
+    c = ids[int(torch.randint(0, len(ids), ()))]
+    members = np.flatnonzero(data.context_index == c)
+    ep = members[torch.randint(0, len(members), (batch,)).numpy()]
+    k = torch.randint(1, max_gap + 1, (batch,)).numpy()
+    t = (torch.rand(batch).numpy() * (data.horizon + 1 - k)).astype(np.int64)
+    return ep, t, t + k
+
+
+def calibrate(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> dict:
+    """Connectivity thresholds and AUC on pairs of the data: positives ``max_gap`` or
+    fewer steps apart, negatives frames of random other episodes (of the same context)."""
+    g = torch.Generator().manual_seed(seed)
+    n = cfg.calibration_pairs
+    ep = torch.randint(0, data.n_episodes, (n,), generator=g).numpy()
+    k = torch.randint(1, cfg.max_gap + 1, (n,), generator=g).numpy()
+    t = (torch.rand(n, generator=g).numpy() * (data.horizon + 1 - k)).astype(np.int64)
+    other = torch.randint(0, data.n_episodes, (n,), generator=g).numpy()
+    if data.context_index is not None:
+        for i in range(n):
+            same = np.flatnonzero(data.context_index == data.context_index[ep[i]])
+            other[i] = same[int(torch.randint(0, len(same), (), generator=g))]
+    t_o = torch.randint(0, data.horizon + 1, (n,), generator=g).numpy()
+    ctx = _ctx(data, ep)
+    with torch.no_grad():
+        e0 = nets.embed(torch.from_numpy(data.obs[ep, t]), ctx)
+        pos = (e0 @ nets.w * nets.embed(torch.from_numpy(data.obs[ep, t + k]), ctx)).sum(-1)
+        neg = (e0 @ nets.w * nets.embed(torch.from_numpy(data.obs[other, t_o]), ctx)).sum(-1)
+    pos, neg = pos.numpy(), neg.numpy()
+    auc = float((pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
+    return {"edge_logit": float(np.quantile(pos, cfg.edge_quantile)),
+            "near_logit": float(np.median(pos)), "connect_auc": auc}
+
+
+def train_htm(data: TrainingData, bundle_dir: str | Path, cfg: HTMCfg, *, seed: int = 0,
+              progress: bool = True, overwrite: bool = False,
+              threads: int | None = None) -> CompanionResult:
+    """Train HTM's three nets (C.6, module docstring) beside the bundle at ``bundle_dir``;
+    resumes an interrupted run (each net is a stage). Seeds torch with ``seed``."""
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        model, parent_sha = parent_bundle(bundle_dir, data)
+        out = htm_dir(bundle_dir)
+        work = start_companion(out, "htm", "HTM baseline", cfg, seed, data, parent_sha,
+                               overwrite)
+        torch.manual_seed(seed)
+        mean = data.mean_image()
+        nets = HTMNets(cfg, data.action_dim, mean, data.pixel_std(mean),
+                       data.mean_context_image())
+        a_all = torch.from_numpy(data.actions)
+        bs = cfg.batch_size
+
+        def cvae_step(it):
+            ep, t, _ = _pairs(data, bs, 1)
+            return nets.cvae_loss(torch.from_numpy(data.obs[ep, t]), _ctx(data, ep))
+
+        def connect_step(it):
+            ep, t, t2 = _single_context_groups(data, bs, cfg.max_gap)
+            return nets.connect_loss(torch.from_numpy(data.obs[ep, t]),
+                                     torch.from_numpy(data.obs[ep, t2]), _ctx(data, ep))
+
+        def inverse_step(it):
+            ep, t, t2 = _pairs(data, bs, cfg.max_gap)
+            return nets.inverse.loss(torch.from_numpy(data.obs[ep, t]),
+                                     torch.from_numpy(data.obs[ep, t2]), a_all[ep, t],
+                                     _ctx(data, ep))
+
+        results = []
+        for stage, step, n, part in (
+                ("htm_cvae", cvae_step, cfg.cvae_iterations, (nets.q, nets.cond, nets.p)),
+                ("htm_connect", connect_step, cfg.connect_iterations, (nets.e,)),
+                ("htm_inverse", inverse_step, cfg.inverse_iterations, (nets.inverse,))):
+            module = nn.ModuleList(part)
+            if stage == "htm_connect":
+                module.append(_Holder(nets.w))
+            results.append(fit(stage, module, step, n, cfg.lr, work, progress=progress))
+        nets.eval()
+        cal = calibrate(nets, data, cfg, seed=seed)
+        merged = FitResult("htm", sum(r.iterations for r in results),
+                           sum(r.resumed_from for r in results),  # iterations done before
+                           sum(r.seconds for r in results),
+                           {f"{r.stage[4:]}_{k}": v for r in results
+                            for k, v in r.final_metrics.items()} | cal,
+                           sum(r.earlier_seconds for r in results))
+        return finish_companion(out, work, nets, HTM_FORMAT, cfg, seed, model, parent_sha,
+                                data, merged, t0, **cal)
+
+
+class _Holder(nn.Module):
+    """A bare parameter as a module, so the fit loop optimises it with its stage."""
+
+    def __init__(self, p: nn.Parameter):
+        super().__init__()
+        self.p = p
+
+
+class HTMMemory:
+    """A trained HTM for planning (inference only): hallucinate, score, act."""
+
+    kind = "htm"
+
+    def __init__(self, nets: HTMNets, *, env_id: str, action_low, action_high,
+                 edge_logit: float, near_logit: float, connect_auc: float):
+        self.nets = nets.eval()
+        self.env_id = env_id
+        self.action_low = np.asarray(action_low, np.float32)
+        self.action_high = np.asarray(action_high, np.float32)
+        self.edge_logit, self.near_logit = float(edge_logit), float(near_logit)
+        self.connect_auc = float(connect_auc)
+        self.has_context = nets.has_context
+
+    @staticmethod
+    def _t(images: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(images))
+
+    def _c(self, context: np.ndarray | None, n: int) -> torch.Tensor | None:
+        if not self.has_context:
+            return None
+        if context is None:
+            raise BundleError(f"the HTM baseline for {self.env_id} is conditioned on the "
+                              "context image: pass it")
+        return self._t(context)[None].expand(n, -1, -1, -1)
+
+    def hallucinate(self, n: int, context: np.ndarray | None, seed: int) -> np.ndarray:
+        """(n, 64, 64, 3) uint8 images sampled from the CVAE for the context."""
+        g = torch.Generator().manual_seed(int(seed))
+        with torch.no_grad():
+            ctx = self._c(context, 1)
+            return self.nets.hallucinate(n, ctx, g).numpy()
+
+    def embed(self, images: np.ndarray, context: np.ndarray | None) -> np.ndarray:
+        with torch.no_grad():
+            return self.nets.embed(self._t(images), self._c(context, len(images))).numpy()
+
+    def logits(self, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+        w = self.nets.w.detach().numpy()
+        return e1 @ w @ e2.T
+
+    def act(self, image: np.ndarray, target: np.ndarray,
+            context: np.ndarray | None) -> np.ndarray:
+        """The inverse model's action from ``image`` towards ``target`` (both uint8)."""
+        with torch.no_grad():
+            a = self.nets.inverse(self._t(image)[None], self._t(target)[None],
+                                  self._c(context, 1))[0].numpy()
+        return np.clip(a, self.action_low, self.action_high).astype(np.float32)
+
+
+def load_htm(bundle_dir: str | Path, env_id: str | None = None) -> HTMMemory:
+    """The HTM stored beside the bundle at ``bundle_dir``; refuses one trained beside
+    another bundle, or for another ``env_id``."""
+    bundle_dir = Path(bundle_dir)
+    out = htm_dir(bundle_dir)
+    parent_path = bundle_dir / "config.json"
+    if not parent_path.exists():
+        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
+                          "the HTM baseline is loaded from beside its bundle")
+    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
+    short = short_env(parent.get("env_id", "ENV"))
+    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
+               "--kind htm")
+    conf, state = read_companion(out, parent, bundle_dir, "htm", HTM_FORMAT, "HTM baseline",
+                                 command, env_id)
+    cfg = cfg_from_dict(HTMCfg, conf["cfg"])
+    blank = np.zeros((64, 64, 3), np.float32)
+    nets = HTMNets(cfg, conf["action_dim"], blank, 1.0, blank if conf["has_context"] else None)
+    load_state(nets, state, out)
+    return HTMMemory(nets, env_id=conf["env_id"], action_low=conf["action_low"],
+                     action_high=conf["action_high"], edge_logit=conf["edge_logit"],
+                     near_logit=conf["near_logit"], connect_auc=conf["connect_auc"])
+

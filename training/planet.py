@@ -1,0 +1,410 @@
+"""PlaNet's recurrent state-space model (appendix C.4), trained offline on a task's dataset,
+with a goal-conditioned reward head; LatCo (C.5) plans on the same model.
+
+The architecture is the PlaNet paper's: a convolutional encoder (four 4x4 stride-2 layers of
+32, 64, 128 and 256 channels, 1024 features at 64x64), a deterministic GRU path h_t (200)
+and a diagonal-Gaussian stochastic state s_t (30) with 200-unit hidden layers, the prior
+p(s_t | h_t), h_t = GRU(h_{t-1}, [s_{t-1}, a_{t-1}]) and the posterior q(s_t | h_t, e(o_t)),
+and a transposed-convolution decoder from [h_t, s_t] back to the image. It is trained by the
+ELBO on sequences of the dataset: the image's Gaussian log-likelihood (unit variance, summed
+over pixels) and KL(q || p) with 3 free nats, as PlaNet; no environment interaction.
+
+The reward head (what C.4 calls labels from privileged access to the goal): r(h_t, s_t, g)
+regresses ``-d(state_t, state_goal) / d_scale`` on the true states of the dataset, where d is
+the task's own state distance (the block's position, the arm's joints, Metaworld's hand and
+objects: the distance that decides success), ``d_scale`` its median over the data's pairs,
+and g the encoder's features of the goal image. Goals are drawn half from later frames of the
+same sequence and half from other episodes (of the same context, in parameterised tasks), so
+the head sees near and far goals. It reads the model's features without back-propagating into
+them: the world model is the PlaNet ELBO's alone.
+
+Stored beside its bundle like the GCBC baselines::
+
+    <bundle>/baselines/planet/
+        config.json     format, kind "planet", cfg, seed, d_scale, sha256s (sealed)
+        weights.pt      the PlaNet module's state dict, in float16 (5.3 M parameters: 11 MB
+                        instead of 21; loaded back as float32)
+        metrics/*.csv   per-step training metrics
+
+Training resumes from ``planet/.work`` after an interruption; ``config.json`` is written last.
+In parameterised tasks the encoder also reads the context image (stacked as channels), so the
+model sees the obstacles; the decoder reconstructs the observation alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from training.bundle import BundleError, read_json_object, short_env
+from training.companions import (
+    CompanionResult,
+    cfg_from_dict,
+    finish_companion,
+    load_state,
+    parent_bundle,
+    read_companion,
+    start_companion,
+)
+from training.data import TrainingData
+from training.fit import fit, torch_threads
+
+__all__ = ["PLANET_FORMAT", "PlaNetCfg", "planet_profile", "PlaNet", "PlaNetWorld",
+           "train_planet", "load_planet", "planet_dir"]
+
+log = logging.getLogger(__name__)
+
+PLANET_FORMAT = "elast-planet/1"
+EMBED = 1024  # the encoder's features at 64x64 (256 channels x 2 x 2)
+
+#: (B, S) states, (B, S) goal states -> (B,) the task's state distance
+StateDistance = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PlaNetCfg:
+    """PlaNet's training (the PlaNet paper's sizes; budgets for this machine's CPUs).
+
+    Attributes:
+        deter, stoch, hidden: the GRU state, the stochastic state and the hidden layers
+            (PlaNet: 200, 30, 200). Smaller: the model blurs the agent; bigger: slower.
+        batch_size, seq_len: sequences per step and their length in frames (PlaNet: 50 x
+            50; here 16 x 16, what two CPU cores afford: each step is batch x seq images
+            through the encoder and the decoder). A sequence shorter than the data's
+            episodes starts at a random frame.
+        iterations: the budget (quick: 3000 steps; paper: 30000).
+            Sequences start from the zero state and are ``seq_len`` frames long, where at
+            planning time the model filters whole episodes and imagines CEM's 50 steps: the
+            filtering stays anchored by every observation, the imagination goes past what
+            training unrolled (docs/BASELINES.md says what the open-loop error shows).
+        lr: Adam's rate (PlaNet: 6e-4, eps 1e-4); ``grad_clip`` the gradient norm (1000).
+        free_nats: KL below this is not penalised (PlaNet: 3), so the posterior keeps
+            information about the image.
+        reward_hidden: the reward head's two hidden layers.
+        recon_share: the share of a batch's frames decoded for the image term, a random
+            subset each step (the term is their mean, an unbiased estimate of the whole
+            batch's): the decoder is two thirds of a step's cost on a CPU, and the encoder
+            and the RSSM still see every frame. 1 decodes all, as PlaNet.
+    """
+
+    deter: int = 200
+    stoch: int = 30
+    hidden: int = 200
+    batch_size: int = 16
+    seq_len: int = 16
+    iterations: int = 3000
+    lr: float = 6e-4
+    grad_clip: float = 1000.0
+    free_nats: float = 3.0
+    reward_hidden: int = 200
+    recon_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        if min(self.deter, self.stoch, self.hidden, self.batch_size, self.iterations) < 1 \
+                or self.seq_len < 2 or not 0 < self.recon_share <= 1:
+            raise ValueError("invalid PlaNetCfg: sizes and budgets must be positive, "
+                             "seq_len at least 2, recon_share in (0, 1]")
+
+
+def planet_profile(name: str) -> PlaNetCfg:
+    """The ``quick``, ``paper`` (or test-only ``tiny``) PlaNet config."""
+    if name == "tiny":
+        return PlaNetCfg(deter=32, stoch=8, hidden=32, batch_size=4, seq_len=4,
+                         iterations=30, reward_hidden=32)
+    if name not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
+    return PlaNetCfg(iterations=3000 if name == "quick" else 30000)
+
+
+def planet_dir(bundle_dir: str | Path) -> Path:
+    return Path(bundle_dir) / "baselines" / "planet"
+
+
+# --- the model ---------------------------------------------------------------------------
+class _Encoder(nn.Module):
+    def __init__(self, in_channels: int):
+        super().__init__()
+        c, layers = in_channels, []
+        for f in (32, 64, 128, 256):
+            layers += [nn.Conv2d(c, f, 4, stride=2), nn.ReLU()]
+            c = f
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).flatten(1)
+
+
+class _Decoder(nn.Module):
+    def __init__(self, feat: int):
+        super().__init__()
+        self.fc = nn.Linear(feat, EMBED)
+        self.net = nn.Sequential(
+            nn.ConvTranspose2d(EMBED, 128, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(128, 64, 5, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(64, 32, 6, stride=2), nn.ReLU(),
+            nn.ConvTranspose2d(32, 3, 6, stride=2))
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.net(self.fc(feat)[:, :, None, None])
+
+
+class PlaNet(nn.Module):
+    """The RSSM, its encoder and decoder, and the goal-conditioned reward head.
+
+    A state is the pair (h, s) of tensors (B, deter), (B, stoch); ``feat`` = [h, s]."""
+
+    def __init__(self, cfg: PlaNetCfg, action_dim: int, has_context: bool):
+        super().__init__()
+        self.cfg, self.action_dim, self.has_context = cfg, action_dim, has_context
+        self.encoder = _Encoder(6 if has_context else 3)
+        self.decoder = _Decoder(cfg.deter + cfg.stoch)
+        self.img_in = nn.Linear(cfg.stoch + action_dim, cfg.hidden)
+        self.gru = nn.GRUCell(cfg.hidden, cfg.deter)
+        self.prior_net = nn.Sequential(nn.Linear(cfg.deter, cfg.hidden), nn.ELU(),
+                                       nn.Linear(cfg.hidden, 2 * cfg.stoch))
+        self.post_net = nn.Sequential(nn.Linear(cfg.deter + EMBED, cfg.hidden), nn.ELU(),
+                                      nn.Linear(cfg.hidden, 2 * cfg.stoch))
+        self.goal_in = nn.Linear(EMBED, cfg.reward_hidden)
+        self.reward_net = nn.Sequential(
+            nn.Linear(cfg.deter + cfg.stoch + cfg.reward_hidden, cfg.reward_hidden), nn.ELU(),
+            nn.Linear(cfg.reward_hidden, cfg.reward_hidden), nn.ELU(),
+            nn.Linear(cfg.reward_hidden, 1))
+
+    # images: uint8 (B, 64, 64, 3) -> float (B, 3, 64, 64) in [-0.5, 0.5] (PlaNet's scaling)
+    @staticmethod
+    def pixels(images_u8: torch.Tensor) -> torch.Tensor:
+        return images_u8.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+
+    def embed(self, images_u8: torch.Tensor, context_u8: torch.Tensor | None = None):
+        x = self.pixels(images_u8)
+        if self.has_context:
+            x = torch.cat([x, self.pixels(context_u8)], 1)
+        return self.encoder(x)
+
+    def initial(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return (torch.zeros(batch, self.cfg.deter), torch.zeros(batch, self.cfg.stoch))
+
+    def _gauss(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, std = out.chunk(2, -1)
+        return mean, F.softplus(std) + 0.1
+
+    def prior(self, state, action: torch.Tensor, sample: bool = False):
+        """One imagined step: (h, s), a -> the prior's (h', s'), mean and std."""
+        h, s = state
+        h = self.gru(F.elu(self.img_in(torch.cat([s, action], -1))), h)
+        mean, std = self._gauss(self.prior_net(h))
+        s = mean + std * torch.randn_like(std) if sample else mean
+        return (h, s), mean, std
+
+    def posterior(self, state, action: torch.Tensor, embed: torch.Tensor,
+                  sample: bool = False):
+        """One filtering step: the prior's step, then the posterior given the image's
+        features. Returns (h, s_post), (post mean, std), (prior mean, std)."""
+        (h, _), pm, ps = self.prior(state, action)
+        mean, std = self._gauss(self.post_net(torch.cat([h, embed], -1)))
+        s = mean + std * torch.randn_like(std) if sample else mean
+        return (h, s), (mean, std), (pm, ps)
+
+    def goal_features(self, goal_embed: torch.Tensor) -> torch.Tensor:
+        """(B, 1024) goal image features -> (B, reward_hidden): the reward head's goal input,
+        computed once per query by a planner."""
+        return F.elu(self.goal_in(goal_embed))
+
+    def reward(self, feat: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(B, deter + stoch), (B, reward_hidden) ``goal_features`` -> (B,) the predicted
+        -d(state, goal) / d_scale."""
+        return self.reward_net(torch.cat([feat, goal], -1)).squeeze(-1)
+
+    def loss(self, images: torch.Tensor, actions: torch.Tensor, context: torch.Tensor | None,
+             goal_images: torch.Tensor, labels: torch.Tensor):
+        """images (B, L, 64, 64, 3) uint8, actions (B, L-1, A), context (B, 64, 64, 3) or
+        None, goal_images (B, 64, 64, 3), labels (B, L) float -> (loss, metrics)."""
+        b, seq = images.shape[:2]
+        flat = images.reshape(b * seq, *images.shape[2:])
+        ctx = None if context is None else context.repeat_interleave(seq, 0)
+        emb = self.embed(flat, ctx).reshape(b, seq, -1)
+        state = self.initial(b)
+        zero = torch.zeros(b, self.action_dim)
+        feats, kls = [], []
+        for t in range(seq):
+            a = zero if t == 0 else actions[:, t - 1]
+            state, (qm, qs), (pm, ps) = self.posterior(state, a, emb[:, t], sample=True)
+            feats.append(torch.cat(state, -1))
+            kl = (torch.log(ps / qs) + (qs ** 2 + (qm - pm) ** 2) / (2 * ps ** 2) - 0.5).sum(-1)
+            kls.append(kl)
+        feat = torch.stack(feats, 1).reshape(b * seq, -1)
+        n_dec = max(1, round(self.cfg.recon_share * b * seq))
+        pick = torch.randperm(b * seq)[:n_dec] if n_dec < b * seq else torch.arange(b * seq)
+        recon = self.decoder(feat[pick])
+        rec = 0.5 * (recon - self.pixels(flat[pick])).pow(2).sum((1, 2, 3)).mean()
+        kl = torch.stack(kls, 1)
+        kl_loss = torch.clamp(kl.mean(), min=self.cfg.free_nats)
+        gctx = None if context is None else context
+        g = self.goal_features(self.embed(goal_images, gctx).detach())
+        r = self.reward(feat.detach(), g.repeat_interleave(seq, 0))
+        r_loss = 0.5 * (r - labels.reshape(-1)).pow(2).mean()
+        metrics = {"recon": rec.item() / (3 * 64 * 64), "kl": kl.mean().item(),
+                   "reward_mse": 2 * r_loss.item()}
+        return rec + kl_loss + r_loss, metrics
+
+
+# --- training ----------------------------------------------------------------------------
+def _goal_batch(data: TrainingData, states: np.ndarray, ep: np.ndarray, t0: np.ndarray,
+                seq: int) -> tuple[np.ndarray, np.ndarray]:
+    """Goal (episode, frame) of each sequence: half a later frame of the same episode, half
+    a frame of another episode of the same context (any episode without context)."""
+    n, t1 = states.shape[:2]
+    b = len(ep)
+    g_ep, g_t = ep.copy(), np.empty(b, np.int64)
+    far = torch.rand(b).numpy() < 0.5
+    for i in range(b):
+        if far[i]:
+            pool = (np.flatnonzero(data.context_index == data.context_index[ep[i]])
+                    if data.context_index is not None else None)
+            g_ep[i] = (pool[int(torch.randint(0, len(pool), ()))] if pool is not None
+                       else int(torch.randint(0, n, ())))
+            g_t[i] = int(torch.randint(0, t1, ()))
+        else:
+            lo = min(t0[i] + seq - 1, t1 - 1)
+            g_t[i] = int(torch.randint(lo, t1, ()))
+    return g_ep, g_t
+
+
+def d_scale_of(states: np.ndarray, distance: StateDistance, n_pairs: int = 4000,
+               seed: int = 0) -> float:
+    """The median state distance over random pairs of the data's frames."""
+    rng = np.random.default_rng(seed)
+    flat = states.reshape(-1, states.shape[-1])
+    i, j = rng.integers(0, len(flat), (2, n_pairs))
+    d = np.asarray(distance(flat[i], flat[j]), np.float64)
+    return float(max(np.median(d), 1e-6))
+
+
+def train_planet(data: TrainingData, states: np.ndarray, distance: StateDistance,
+                 bundle_dir: str | Path, cfg: PlaNetCfg, *, seed: int = 0,
+                 progress: bool = True, overwrite: bool = False,
+                 threads: int | None = None) -> CompanionResult:
+    """Train PlaNet (C.4) on ``data`` and save it to ``<bundle>/baselines/planet``;
+    resumes an interrupted run. ``states`` (N, T+1, S) are the data's true states and
+    ``distance`` the task's state distance (the reward head's labels: module docstring).
+    Seeds torch's global generator with ``seed``; ``threads`` as for ``train_gcbc``."""
+    states = np.asarray(states, np.float32)
+    if states.ndim != 3 or states.shape[:2] != data.obs.shape[:2] or states.shape[2] == 0:
+        raise ValueError(f"states {states.shape} do not match the dataset's frames "
+                         f"{data.obs.shape[:2]} (N, T+1, S with S >= 1): PlaNet's reward is "
+                         "labelled from the true states; use a dataset that records them "
+                         "(`elast collect`)")
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        model, parent_sha = parent_bundle(bundle_dir, data)
+        out = planet_dir(bundle_dir)
+        work = start_companion(out, "planet", "PlaNet baseline", cfg, seed, data,
+                               parent_sha, overwrite)
+        torch.manual_seed(seed)
+        d_scale = d_scale_of(states, distance, seed=seed)
+        if d_scale <= 1e-6:
+            raise ValueError("the data's states hardly differ (median pair distance "
+                             f"{d_scale:.3g}): no reward to learn; check the dataset's states")
+        net = PlaNet(cfg, data.action_dim, data.has_context)
+        seq = min(cfg.seq_len, data.obs.shape[1])
+
+        def step(it):
+            ep = torch.randint(0, data.n_episodes, (cfg.batch_size,)).numpy()
+            start = torch.randint(0, data.obs.shape[1] - seq + 1, (cfg.batch_size,)).numpy()
+            frames = start[:, None] + np.arange(seq)[None]
+            imgs = torch.from_numpy(data.obs[ep[:, None], frames])
+            acts = torch.from_numpy(data.actions[ep[:, None], frames[:, :-1]])
+            g_ep, g_t = _goal_batch(data, states, ep, start, seq)
+            s_now = states[ep[:, None], frames].reshape(-1, states.shape[-1])
+            s_goal = np.repeat(states[g_ep, g_t], seq, 0)
+            labels = -np.asarray(distance(s_now, s_goal), np.float32) / d_scale
+            ctx = data.context_of(ep)
+            return net.loss(imgs, acts, None if ctx is None else torch.from_numpy(ctx),
+                            torch.from_numpy(data.obs[g_ep, g_t]),
+                            torch.from_numpy(labels.reshape(cfg.batch_size, seq)))
+        r = fit("planet", net, step, cfg.iterations, cfg.lr, work, progress=progress,
+                grad_clip=cfg.grad_clip, eps=1e-4)
+        return finish_companion(out, work, net, PLANET_FORMAT, cfg, seed, model, parent_sha,
+                                data, r, t0, half=True, d_scale=d_scale)
+
+
+# --- loading -----------------------------------------------------------------------------
+class PlaNetWorld:
+    """A trained PlaNet for planning (inference only, torch without gradients unless a
+    planner asks for them): ``net`` is the PlaNet module, ``d_scale`` the reward's unit."""
+
+    kind = "planet"
+
+    def __init__(self, net: PlaNet, *, env_id: str, action_low: np.ndarray,
+                 action_high: np.ndarray, d_scale: float):
+        self.net = net.eval()
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+        self.env_id, self.d_scale = env_id, float(d_scale)
+        self.action_low = np.asarray(action_low, np.float32)
+        self.action_high = np.asarray(action_high, np.float32)
+        self.action_dim = int(self.action_low.shape[0])
+        self.has_context = net.has_context
+
+    def goal(self, image: np.ndarray, context: np.ndarray | None = None) -> torch.Tensor:
+        """The reward head's input for a goal image: (1, reward_hidden)."""
+        with torch.no_grad():
+            return self.net.goal_features(self.embed(image, context))
+
+    def embed(self, image: np.ndarray, context: np.ndarray | None = None) -> torch.Tensor:
+        """(64, 64, 3) uint8 -> (1, 1024) features."""
+        if self.has_context and context is None:
+            raise BundleError(f"the PlaNet baseline for {self.env_id} reads the context "
+                              "image: pass it")
+        ctx = None if context is None else torch.from_numpy(np.ascontiguousarray(context))[None]
+        with torch.no_grad():
+            return self.net.embed(torch.from_numpy(np.ascontiguousarray(image))[None], ctx)
+
+    def initial(self):
+        return self.net.initial(1)
+
+    def observe(self, state, action: np.ndarray | None, image: np.ndarray,
+                context: np.ndarray | None = None):
+        """The filtered state after ``action`` (None: the episode's first frame) and the
+        observation ``image``: the posterior mean."""
+        a = (torch.zeros(1, self.action_dim) if action is None
+             else torch.from_numpy(np.asarray(action, np.float32).reshape(1, -1)))
+        with torch.no_grad():
+            state, _, _ = self.net.posterior(state, a, self.embed(image, context))
+        return state
+
+    def decode(self, feat: torch.Tensor) -> np.ndarray:
+        """(B, deter + stoch) -> (B, 64, 64, 3) uint8 predicted images."""
+        with torch.no_grad():
+            x = self.net.decoder(feat).add(0.5).clamp(0, 1).mul(255).round()
+        return x.permute(0, 2, 3, 1).to(torch.uint8).numpy()
+
+
+def load_planet(bundle_dir: str | Path, env_id: str | None = None) -> PlaNetWorld:
+    """The PlaNet stored beside the bundle at ``bundle_dir``; refuses one trained beside
+    another bundle, or for another ``env_id``."""
+    bundle_dir = Path(bundle_dir)
+    out = planet_dir(bundle_dir)
+    parent_path = bundle_dir / "config.json"
+    if not parent_path.exists():
+        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
+                          "the PlaNet baseline is loaded from beside its bundle")
+    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
+    short = short_env(parent.get("env_id", "ENV"))
+    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
+               "--kind planet")
+    conf, state = read_companion(out, parent, bundle_dir, "planet", PLANET_FORMAT,
+                                 "PlaNet baseline", command, env_id)
+    cfg = cfg_from_dict(PlaNetCfg, conf["cfg"])
+    net = PlaNet(cfg, conf["action_dim"], conf["has_context"])
+    load_state(net, state, out)
+    return PlaNetWorld(net, env_id=conf["env_id"], action_low=conf["action_low"],
+                       action_high=conf["action_high"], d_scale=conf["d_scale"])
