@@ -75,9 +75,16 @@ def start_companion(out: Path, kind: str, what: str, cfg, seed: int, data: Train
                                   "to replace it")
         (out / "config.json").unlink()  # reads as incomplete until rewritten
     work = out / ".work"
+    defaults = dataclasses.asdict(type(cfg)())
+
+    def normalise(stored: dict) -> dict:
+        # a run interrupted before a config field was added ran with the field's default
+        return {**stored, "cfg": {**defaults, **stored["cfg"]}}
+
     prepare_work_dir(work, {"kind": kind, "cfg": dataclasses.asdict(cfg), "seed": seed,
                             "env_id": data.env_id, "fingerprint": data.fingerprint,
-                            "parent_weights_sha256": parent_sha}, overwrite)
+                            "parent_weights_sha256": parent_sha}, overwrite,
+                     normalise=normalise)
     return work
 
 

@@ -16,7 +16,9 @@ objects: the distance that decides success), ``d_scale`` its median over the dat
 and g the encoder's features of the goal image. Goals are drawn half from later frames of the
 same sequence and half from other episodes (of the same context, in parameterised tasks), so
 the head sees near and far goals. It reads the model's features without back-propagating into
-them: the world model is the PlaNet ELBO's alone.
+them: the world model is the PlaNet ELBO's alone. Once the model is trained, the head is
+fitted again on the finished model's posterior features of every frame of the data
+(``fit_reward``), with many more labelled pairs than the joint steps afford.
 
 Stored beside its bundle like the GCBC baselines::
 
@@ -55,7 +57,7 @@ from training.companions import (
     start_companion,
 )
 from training.data import TrainingData
-from training.fit import fit, torch_threads
+from training.fit import FitResult, fit, torch_threads
 
 __all__ = ["PLANET_FORMAT", "PlaNetCfg", "planet_profile", "PlaNet", "PlaNetWorld",
            "train_planet", "load_planet", "planet_dir"]
@@ -93,6 +95,11 @@ class PlaNetCfg:
             subset each step (the term is their mean, an unbiased estimate of the whole
             batch's): the decoder is two thirds of a step's cost on a CPU, and the encoder
             and the RSSM still see every frame. 1 decodes all, as PlaNet.
+        reward_iterations, reward_batch, reward_lr: the reward head's second stage, on the
+            finished model's posterior features of every frame of the data (computed once):
+            many more labelled (frame, goal) pairs than the joint steps' 256, at the cost of
+            a small MLP's step. In the joint steps of the quick profile the head's error
+            stopped falling at 0.21 (in squared units of d_scale) on BlockS.
     """
 
     deter: int = 200
@@ -106,6 +113,9 @@ class PlaNetCfg:
     free_nats: float = 3.0
     reward_hidden: int = 200
     recon_share: float = 0.25
+    reward_iterations: int = 20000
+    reward_batch: int = 512
+    reward_lr: float = 1e-3
 
     def __post_init__(self) -> None:
         if min(self.deter, self.stoch, self.hidden, self.batch_size, self.iterations) < 1 \
@@ -118,7 +128,8 @@ def planet_profile(name: str) -> PlaNetCfg:
     """The ``quick``, ``paper`` (or test-only ``tiny``) PlaNet config."""
     if name == "tiny":
         return PlaNetCfg(deter=32, stoch=8, hidden=32, batch_size=4, seq_len=4,
-                         iterations=30, reward_hidden=32)
+                         iterations=30, reward_hidden=32, reward_iterations=50,
+                         reward_batch=64)
     if name not in ("quick", "paper"):
         raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
     return PlaNetCfg(iterations=3000 if name == "quick" else 30000)
@@ -332,8 +343,72 @@ def train_planet(data: TrainingData, states: np.ndarray, distance: StateDistance
                             torch.from_numpy(labels.reshape(cfg.batch_size, seq)))
         r = fit("planet", net, step, cfg.iterations, cfg.lr, work, progress=progress,
                 grad_clip=cfg.grad_clip, eps=1e-4)
+        r2 = fit_reward(net, data, states, distance, d_scale, cfg, work, progress)
+        merged = FitResult("planet", r.iterations + r2.iterations,
+                           r.resumed_from + r2.resumed_from, r.seconds + r2.seconds,
+                           {**r.final_metrics, **{f"head_{k}": v
+                                                  for k, v in r2.final_metrics.items()}},
+                           r.earlier_seconds + r2.earlier_seconds)
         return finish_companion(out, work, net, PLANET_FORMAT, cfg, seed, model, parent_sha,
-                                data, r, t0, half=True, d_scale=d_scale)
+                                data, merged, t0, half=True, d_scale=d_scale)
+
+
+def posterior_features(net: PlaNet, data: TrainingData, work: Path,
+                       chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """The finished model's posterior-mean features (N, T+1, F) of every frame, filtered
+    over each episode with its actions, and the encoder's features (N, T+1, 1024) of every
+    frame (the goals'); cached in ``work`` for a resumed run."""
+    path = work / "features.npz"
+    if path.exists():
+        f = np.load(path)
+        return f["feat"], f["embed"]
+    n, t1 = data.obs.shape[:2]
+    feat = np.empty((n, t1, net.cfg.deter + net.cfg.stoch), np.float32)
+    emb_all = np.empty((n, t1, EMBED), np.float32)
+    net.eval()
+    with torch.no_grad():
+        for i in range(0, n, chunk):
+            ep = np.arange(i, min(i + chunk, n))
+            b = len(ep)
+            ctx = data.context_of(ep)
+            ctx = None if ctx is None else torch.from_numpy(ctx).repeat_interleave(t1, 0)
+            emb = net.embed(torch.from_numpy(data.obs[ep].reshape(b * t1, *data.obs.shape[2:])),
+                            ctx).reshape(b, t1, -1)
+            state, a = net.initial(b), torch.zeros(b, net.action_dim)
+            for t in range(t1):
+                if t:
+                    a = torch.from_numpy(data.actions[ep, t - 1])
+                state, _, _ = net.posterior(state, a, emb[:, t])
+                feat[ep, t] = torch.cat(state, -1).numpy()
+            emb_all[ep] = emb.numpy()
+    tmp = work / "features.tmp.npz"
+    with open(tmp, "wb") as f:
+        np.savez(f, feat=feat, embed=emb_all)
+    tmp.replace(path)
+    return feat, emb_all
+
+
+def fit_reward(net: PlaNet, data: TrainingData, states: np.ndarray, distance: StateDistance,
+               d_scale: float, cfg: PlaNetCfg, work: Path, progress: bool) -> FitResult:
+    """The reward head's second stage (``PlaNetCfg.reward_iterations``): regress the labels
+    on the finished model's posterior features, goals drawn as in the joint stage."""
+    feat, emb = posterior_features(net, data, work)
+    feat_t, emb_t = torch.from_numpy(feat), torch.from_numpy(emb)
+    t1 = feat.shape[1]
+
+    def step(it):
+        b = cfg.reward_batch
+        ep = torch.randint(0, data.n_episodes, (b,)).numpy()
+        t = torch.randint(0, t1, (b,)).numpy()
+        g_ep, g_t = _goal_batch(data, states, ep, t, 1)
+        labels = -np.asarray(distance(states[ep, t], states[g_ep, g_t]), np.float32) / d_scale
+        r = net.reward(feat_t[ep, t], net.goal_features(emb_t[g_ep, g_t]))
+        loss = 0.5 * (r - torch.from_numpy(labels)).pow(2).mean()
+        return loss, {"reward_mse": 2 * loss.item()}
+
+    head = nn.ModuleList([net.goal_in, net.reward_net])
+    return fit("planet_reward", head, step, cfg.reward_iterations, cfg.reward_lr, work,
+               progress=progress)
 
 
 # --- loading -----------------------------------------------------------------------------

@@ -63,7 +63,7 @@ def test_train_store_and_load(trained, dot_data):
     conf = json.loads((out / "config.json").read_text())
     assert conf["kind"] == "planet" and conf["d_scale"] > 0
     assert not (out / ".work").exists() and (out / "metrics" / "planet.csv").exists()
-    assert {"recon", "kl", "reward_mse"} <= set(r.final_metrics)
+    assert {"recon", "kl", "reward_mse", "head_reward_mse"} <= set(r.final_metrics)
     world = load_planet(bundle, env_id="synthetic/Dot-v0")
     state = world.observe(world.initial(), None, dot_data.obs[0, 0])
     state = world.observe(state, dot_data.actions[0, 0], dot_data.obs[0, 1])
@@ -105,7 +105,7 @@ def test_an_interrupted_run_resumes(tmp_path, tiny_bundle, dot_data, monkeypatch
     with pytest.raises(BundleError, match="interrupted"):
         load_planet(out)
     r = train_planet(dot_data, states, _euclid, out, cfg, progress=False)
-    assert r.resumed_from == 10 and r.iterations == 20
+    assert r.resumed_from == 10 and r.iterations == 20 + cfg.reward_iterations
     load_planet(out)
 
 
