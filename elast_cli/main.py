@@ -133,6 +133,17 @@ def cmd_train_baseline(args) -> None:
     ds = _load_data(args.data, env_id)
     data = as_training_data(ds)
     try:
+        if args.refit:
+            if args.kind != "htm":
+                raise UsageError("--refit recalibrates a trained HTM memory (--kind htm); "
+                                 f"the {args.kind} baseline has nothing to refit")
+            from training.htm import htm_profile, refit_memory
+            prof = htm_profile(args.profile)  # the profile's calibration settings, as now
+            cal = refit_memory(data, args.model, **{k: getattr(prof, k) for k in (
+                "edge_quantile", "calibration_pairs", "prior_components", "prior_frames")})
+            print(f"refitted htm for {env_id} -> {args.model}/baselines/htm: "
+                  + ", ".join(f"{k} {v:.3g}" for k, v in cal.items()))
+            return
         if args.kind == "htm":
             from training.htm import htm_profile, train_htm
             r = train_htm(data, args.model, htm_profile(args.profile), seed=args.seed,
@@ -281,6 +292,10 @@ def _add_companion_parsers(sub) -> None:
                   "C.3 on its latents, C.7 on images), PlaNet (C.4; LatCo plans on it) or "
                   "HTM (C.6)", "BUNDLE/baselines/KIND", cmd_train_baseline)
     b.add_argument("--kind", choices=["gcbc", "visual_gcbc", "planet", "htm"], required=True)
+    b.add_argument("--refit", action="store_true",
+                   help="htm only: fit the hallucination prior and calibrate the connectivity "
+                        "score again from the trained nets with the profile's current "
+                        "calibration settings, without retraining")
 
 
 def _add_data_tool_parsers(sub) -> None:

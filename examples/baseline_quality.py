@@ -86,6 +86,19 @@ def htm_quality(memory, ds, context_of, n: int = 1000, seed: int = 0) -> dict:
             "neg_above_edge": float((neg >= memory.edge_logit).mean())}
 
 
+def unit_prior_samples(memory, context, n: int, seed: int = 0) -> np.ndarray:
+    """What the CVAE decodes from its unit Gaussian prior (HTM's own sampling), beside the
+    mixture fitted to its posterior that the planner samples (training.htm.fit_prior)."""
+    nets = memory.nets
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        c = nets._cond_images(None if context is None else torch.from_numpy(context)[None], 1)
+        u = torch.randn((n, nets.cfg.latent_dim), generator=g)
+        x = nets.p(torch.cat([u, nets.cond(c).expand(n, -1)], -1))
+        img = (x / nets.norm.scale + nets.norm.mean).clamp(0, 1).mul(255).round()
+    return img.permute(0, 2, 3, 1).to(torch.uint8).numpy()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("env")
@@ -129,7 +142,9 @@ def main() -> None:
             from elast_cli.figures import save_image_rows
             imgs = memory.hallucinate(10, context_of(0), seed=0)
             p = save_image_rows(Path(args.figures) / f"htm_samples_{short}.png",
-                                [("hallucinated", imgs), ("held-out data", ds.obs[:10, 0])],
+                                [("fitted prior", imgs), ("unit prior", unit_prior_samples(
+                                    memory, context_of(0), 10)),
+                                 ("held-out data", ds.obs[:10, 0])],
                                 title=f"{short}: HTM's CVAE samples")
             print("picture:", p)
 

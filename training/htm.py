@@ -25,7 +25,9 @@ training resumes from ``htm/.work`` (each net is a stage of its own), config.jso
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,9 +75,17 @@ class HTMCfg:
             1500 each, the encoder's quick budget; paper: 10000).
         edge_quantile: a pair scoring above this quantile of the positive pairs' scores
             is an edge of the graph. Too low: shortcuts between far images (what the
-            appendix saw); too high: start and goal disconnected.
+            appendix saw); too high: start and goal disconnected. 0.5 (the median), set on
+            10 validation cases of BlockS-medium: 0/10 at 0.1, 1/10 at 0.5, 1/10 at 0.9
+            (``results/validation/BlockS_medium_htm_q*.json``).
         calibration_pairs: positive and negative pairs of the data the thresholds and the
             AUC are computed on.
+        prior_components, prior_frames: hallucinations are drawn from a Gaussian mixture of
+            this many components fitted to the CVAE's posterior means of this many frames
+            of the data (``fit_prior``), not from the unit prior: on BlockS the trained
+            posterior is almost deterministic (std 0.04 against means spread 3.3) and lies
+            on the scene's 2-d manifold inside the 8-d latent, so unit-prior samples decode
+            to images without the block (docs/BASELINES.md shows both).
     """
 
     latent_dim: int = 8
@@ -87,8 +97,10 @@ class HTMCfg:
     cvae_iterations: int = 1500
     connect_iterations: int = 1500
     inverse_iterations: int = 1500
-    edge_quantile: float = 0.1
+    edge_quantile: float = 0.5
     calibration_pairs: int = 512
+    prior_components: int = 32
+    prior_frames: int = 5000
 
     def __post_init__(self) -> None:
         if min(self.latent_dim, self.connect_dim, self.max_gap, self.batch_size,
@@ -102,7 +114,8 @@ def htm_profile(name: str) -> HTMCfg:
     """The ``quick``, ``paper`` (or test-only ``tiny``) HTM config."""
     if name == "tiny":
         return HTMCfg(batch_size=8, cvae_iterations=20, connect_iterations=20,
-                      inverse_iterations=20, calibration_pairs=32)
+                      inverse_iterations=20, calibration_pairs=32, prior_components=2,
+                      prior_frames=64)
     if name not in ("quick", "paper"):
         raise ValueError(f"unknown profile {name!r}; use 'quick' or 'paper'")
     n = 1500 if name == "quick" else 10000
@@ -129,6 +142,10 @@ class HTMNets(nn.Module):
         self.e = ConvEncoder(6 if self.has_context else 3, cfg.connect_dim)
         self.w = nn.Parameter(torch.eye(cfg.connect_dim))
         self.inverse = VisualGCBCPolicy(action_dim, mean_image, pixel_std, context_mean)
+        k, d = cfg.prior_components, cfg.latent_dim
+        self.register_buffer("prior_means", torch.zeros(k, d))
+        self.register_buffer("prior_chol", torch.eye(d).repeat(k, 1, 1))
+        self.register_buffer("prior_logw", torch.full((k,), -math.log(k)))
 
     def _cond_images(self, context: torch.Tensor | None, b: int) -> torch.Tensor:
         if context is None:
@@ -146,11 +163,22 @@ class HTMNets(nn.Module):
         kl = 0.5 * (mu.pow(2) + logvar.exp() - 1 - logvar).sum(-1).mean()
         return recon + self.cfg.beta * kl, {"recon": recon.item(), "kl": kl.item()}
 
+    def posterior_means(self, images: torch.Tensor, context: torch.Tensor | None):
+        x = self.norm(images)
+        return self.q(torch.cat([x, self._cond_images(context, len(x))], 1)).chunk(2, -1)[0]
+
+    def sample_latents(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """n draws from the fitted mixture prior (``fit_prior``)."""
+        k = torch.multinomial(self.prior_logw.exp(), n, replacement=True, generator=generator)
+        eps = torch.randn((n, self.cfg.latent_dim, 1), generator=generator)
+        return self.prior_means[k] + (self.prior_chol[k] @ eps)[..., 0]
+
     def hallucinate(self, n: int, context: torch.Tensor | None,
                     generator: torch.Generator) -> torch.Tensor:
-        """n images (n, 64, 64, 3) uint8 from the prior, given one context (1, 64, 64, 3)."""
+        """n images (n, 64, 64, 3) uint8 from the fitted prior, given one context
+        (1, 64, 64, 3)."""
         c = self._cond_images(context, 1).expand(n, -1, -1, -1)
-        u = torch.randn((n, self.cfg.latent_dim), generator=generator)
+        u = self.sample_latents(n, generator)
         x = self.p(torch.cat([u, self.cond(c[:1]).expand(n, -1)], -1))
         img = (x / self.norm.scale + self.norm.mean).clamp(0, 1).mul(255).round()
         return img.permute(0, 2, 3, 1).to(torch.uint8)
@@ -199,6 +227,38 @@ def _single_context_groups(data: TrainingData, batch: int, max_gap: int):
     k = torch.randint(1, max_gap + 1, (batch,)).numpy()
     t = (torch.rand(batch).numpy() * (data.horizon + 1 - k)).astype(np.int64)
     return ep, t, t + k
+
+
+def fit_prior(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> float:
+    """Fit the hallucination prior (``HTMCfg.prior_components``) to the CVAE's posterior
+    means of ``prior_frames`` random frames; returns the mean posterior std (how far from
+    deterministic the CVAE is)."""
+    from sklearn.mixture import GaussianMixture
+    rng = np.random.default_rng(seed)
+    n = min(cfg.prior_frames, data.n_episodes * (data.horizon + 1))
+    ep = rng.integers(0, data.n_episodes, n)
+    t = rng.integers(0, data.horizon + 1, n)
+    mus, stds = [], []
+    with torch.no_grad():
+        for i in range(0, n, 256):
+            sl = slice(i, i + 256)
+            x = nets.norm(torch.from_numpy(data.obs[ep[sl], t[sl]]))
+            c = nets._cond_images(_ctx(data, ep[sl]), len(x))
+            mu, logvar = nets.q(torch.cat([x, c], 1)).chunk(2, -1)
+            mus.append(mu.numpy())
+            stds.append((0.5 * logvar.clamp(-10, 10)).exp().numpy())
+    mu = np.concatenate(mus).astype(np.float64)
+    k = min(cfg.prior_components, len(mu))
+    gm = GaussianMixture(k, covariance_type="full", reg_covar=1e-4, random_state=seed).fit(mu)
+    kk = cfg.prior_components
+    means, chol = np.zeros((kk, mu.shape[1])), np.tile(np.eye(mu.shape[1]), (kk, 1, 1))
+    logw = np.full(kk, -np.inf)
+    means[:k], chol[:k] = gm.means_, np.linalg.cholesky(gm.covariances_)
+    logw[:k] = np.log(gm.weights_)
+    nets.prior_means.copy_(torch.from_numpy(means).float())
+    nets.prior_chol.copy_(torch.from_numpy(chol).float())
+    nets.prior_logw.copy_(torch.from_numpy(logw).float())
+    return float(np.concatenate(stds).mean())
 
 
 def calibrate(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> dict:
@@ -269,7 +329,8 @@ def train_htm(data: TrainingData, bundle_dir: str | Path, cfg: HTMCfg, *, seed: 
                 module.append(_Holder(nets.w))
             results.append(fit(stage, module, step, n, cfg.lr, work, progress=progress))
         nets.eval()
-        cal = calibrate(nets, data, cfg, seed=seed)
+        cal = {"posterior_std": fit_prior(nets, data, cfg, seed=seed),
+               **calibrate(nets, data, cfg, seed=seed)}
         merged = FitResult("htm", sum(r.iterations for r in results),
                            sum(r.resumed_from for r in results),  # iterations done before
                            sum(r.seconds for r in results),
@@ -339,10 +400,10 @@ class HTMMemory:
         return np.clip(a, self.action_low, self.action_high).astype(np.float32)
 
 
-def load_htm(bundle_dir: str | Path, env_id: str | None = None) -> HTMMemory:
-    """The HTM stored beside the bundle at ``bundle_dir``; refuses one trained beside
-    another bundle, or for another ``env_id``."""
-    bundle_dir = Path(bundle_dir)
+PRIOR_KEYS = ("prior_means", "prior_chol", "prior_logw")
+
+
+def _read(bundle_dir: Path, env_id: str | None):
     out = htm_dir(bundle_dir)
     parent_path = bundle_dir / "config.json"
     if not parent_path.exists():
@@ -357,8 +418,59 @@ def load_htm(bundle_dir: str | Path, env_id: str | None = None) -> HTMMemory:
     cfg = cfg_from_dict(HTMCfg, conf["cfg"])
     blank = np.zeros((64, 64, 3), np.float32)
     nets = HTMNets(cfg, conf["action_dim"], blank, 1.0, blank if conf["has_context"] else None)
+    return out, conf, state, nets
+
+
+def load_htm(bundle_dir: str | Path, env_id: str | None = None) -> HTMMemory:
+    """The HTM stored beside the bundle at ``bundle_dir``; refuses one trained beside
+    another bundle, or for another ``env_id``."""
+    bundle_dir = Path(bundle_dir)
+    out, conf, state, nets = _read(bundle_dir, env_id)
+    if not all(k in state for k in PRIOR_KEYS):
+        raise BundleError(f"{out} was trained before HTM fitted its hallucination prior; "
+                          f"fit it (no retraining) with `elast train-baseline "
+                          f"{short_env(conf['env_id'])} --data data/{short_env(conf['env_id'])} "
+                          f"--model {bundle_dir} --kind htm --refit`")
     load_state(nets, state, out)
     return HTMMemory(nets, env_id=conf["env_id"], action_low=conf["action_low"],
                      action_high=conf["action_high"], edge_logit=conf["edge_logit"],
                      near_logit=conf["near_logit"], connect_auc=conf["connect_auc"])
 
+
+def refit_memory(data: TrainingData, bundle_dir: str | Path, seed: int | None = None,
+                 **cfg_changes) -> dict:
+    """Fit the hallucination prior and calibrate the connectivity score again from the
+    trained nets of the HTM beside ``bundle_dir`` (after a change to those rules, or for a
+    memory trained before the prior existed), without retraining; rewrites the weights and
+    re-seals config.json. ``cfg_changes`` replace fields of the stored HTMCfg that only the
+    calibration reads (``edge_quantile``, ``calibration_pairs``, ``prior_components``,
+    ``prior_frames``). Returns the new calibration."""
+    from training.bundle import seal_config, sha256_file, write_json_atomic
+    from training.fit import atomic_torch_save
+    bundle_dir = Path(bundle_dir)
+    out, conf, state, nets = _read(bundle_dir, data.env_id or None)
+    missing, unexpected = nets.load_state_dict(state, strict=False)
+    if unexpected or set(missing) - set(PRIOR_KEYS):
+        raise BundleError(f"{out}: weights.pt does not match this version's HTM; retrain it")
+    nets.eval()
+    cfg = cfg_from_dict(HTMCfg, conf["cfg"])
+    other = set(cfg_changes) - {"edge_quantile", "calibration_pairs", "prior_components",
+                                "prior_frames"}
+    if other:
+        raise ValueError(f"refit changes only the calibration's settings, not {sorted(other)}")
+    cfg = dataclasses.replace(cfg, **cfg_changes)
+    if cfg.prior_components != nets.prior_means.shape[0]:  # buffers of the new size
+        k, d = cfg.prior_components, cfg.latent_dim
+        nets.prior_means = torch.zeros(k, d)
+        nets.prior_chol = torch.eye(d).repeat(k, 1, 1)
+        nets.prior_logw = torch.full((k,), -math.log(k))
+    seed = int(conf.get("seed", 0)) if seed is None else seed
+    cal = {"posterior_std": fit_prior(nets, data, cfg, seed=seed),
+           **calibrate(nets, data, cfg, seed=seed)}
+    weights = out / "weights.pt"
+    atomic_torch_save(nets.state_dict(), weights)
+    conf = {**conf, **cal, "cfg": dataclasses.asdict(cfg), "weights_sha256": sha256_file(weights),
+            "final_metrics": {**conf.get("final_metrics", {}), **cal},
+            "refitted": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    write_json_atomic(out / "config.json", seal_config(out, conf, ("weights.pt",)))
+    return cal

@@ -8,6 +8,12 @@ p(s_t | h_t), h_t = GRU(h_{t-1}, [s_{t-1}, a_{t-1}]) and the posterior q(s_t | h
 and a transposed-convolution decoder from [h_t, s_t] back to the image. It is trained by the
 ELBO on sequences of the dataset: the image's Gaussian log-likelihood (unit variance, summed
 over pixels) and KL(q || p) with 3 free nats, as PlaNet; no environment interaction.
+Images are the data's mean image subtracted and divided by the data's pixel std (as the CPC
+encoder's input), not PlaNet's [-0.5, 0.5]: with PlaNet's scaling the quick profile's model
+on BlockS decoded every frame to the mean image (reconstruction error 0.00195 per pixel
+against 0.00194 for the mean image; the posterior ignored the 5-pixel block, KL below the
+free nats), since the block's pixels are 0.6 % of the loss; centred and scaled, the moving
+part is what the loss is made of.
 
 The reward head (what C.4 calls labels from privileged access to the goal): r(h_t, s_t, g)
 regresses ``-d(state_t, state_goal) / d_scale`` on the true states of the dataset, where d is
@@ -58,6 +64,7 @@ from training.companions import (
 )
 from training.data import TrainingData
 from training.fit import FitResult, fit, torch_threads
+from training.models import ImageNormaliser
 
 __all__ = ["PLANET_FORMAT", "PlaNetCfg", "planet_profile", "PlaNet", "PlaNetWorld",
            "train_planet", "load_planet", "planet_dir"]
@@ -172,9 +179,16 @@ class PlaNet(nn.Module):
 
     A state is the pair (h, s) of tensors (B, deter), (B, stoch); ``feat`` = [h, s]."""
 
-    def __init__(self, cfg: PlaNetCfg, action_dim: int, has_context: bool):
+    def __init__(self, cfg: PlaNetCfg, action_dim: int, has_context: bool,
+                 mean_image: np.ndarray | None = None, pixel_std: float = 1.0,
+                 context_mean: np.ndarray | None = None, context_std: float = 1.0):
         super().__init__()
         self.cfg, self.action_dim, self.has_context = cfg, action_dim, has_context
+        grey = np.full((64, 64, 3), 127.5, np.float32)  # without data: PlaNet's [-0.5, 0.5]
+        self.normaliser = ImageNormaliser(grey if mean_image is None else mean_image,
+                                          pixel_std)
+        self.ctx_normaliser = ImageNormaliser(grey if context_mean is None else context_mean,
+                                              context_std)
         self.encoder = _Encoder(6 if has_context else 3)
         self.decoder = _Decoder(cfg.deter + cfg.stoch)
         self.img_in = nn.Linear(cfg.stoch + action_dim, cfg.hidden)
@@ -189,15 +203,20 @@ class PlaNet(nn.Module):
             nn.Linear(cfg.reward_hidden, cfg.reward_hidden), nn.ELU(),
             nn.Linear(cfg.reward_hidden, 1))
 
-    # images: uint8 (B, 64, 64, 3) -> float (B, 3, 64, 64) in [-0.5, 0.5] (PlaNet's scaling)
-    @staticmethod
-    def pixels(images_u8: torch.Tensor) -> torch.Tensor:
-        return images_u8.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+    def pixels(self, images_u8: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, 64, 64, 3) -> float (B, 3, 64, 64): minus the data's mean image, over
+        its pixel std (module docstring: why not PlaNet's [-0.5, 0.5])."""
+        return self.normaliser(images_u8)
+
+    def to_images(self, x: torch.Tensor) -> torch.Tensor:
+        """The decoder's (B, 3, 64, 64) back to uint8 (B, 64, 64, 3)."""
+        img = (x / self.normaliser.scale + self.normaliser.mean).clamp(0, 1).mul(255).round()
+        return img.permute(0, 2, 3, 1).to(torch.uint8)
 
     def embed(self, images_u8: torch.Tensor, context_u8: torch.Tensor | None = None):
         x = self.pixels(images_u8)
         if self.has_context:
-            x = torch.cat([x, self.pixels(context_u8)], 1)
+            x = torch.cat([x, self.ctx_normaliser(context_u8)], 1)
         return self.encoder(x)
 
     def initial(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -324,7 +343,9 @@ def train_planet(data: TrainingData, states: np.ndarray, distance: StateDistance
         if d_scale <= 1e-6:
             raise ValueError("the data's states hardly differ (median pair distance "
                              f"{d_scale:.3g}): no reward to learn; check the dataset's states")
-        net = PlaNet(cfg, data.action_dim, data.has_context)
+        mean = data.mean_image()
+        net = PlaNet(cfg, data.action_dim, data.has_context, mean, data.pixel_std(mean),
+                     data.mean_context_image(), data.context_pixel_std())
         seq = min(cfg.seq_len, data.obs.shape[1])
 
         def step(it):
@@ -459,8 +480,7 @@ class PlaNetWorld:
     def decode(self, feat: torch.Tensor) -> np.ndarray:
         """(B, deter + stoch) -> (B, 64, 64, 3) uint8 predicted images."""
         with torch.no_grad():
-            x = self.net.decoder(feat).add(0.5).clamp(0, 1).mul(255).round()
-        return x.permute(0, 2, 3, 1).to(torch.uint8).numpy()
+            return self.net.to_images(self.net.decoder(feat)).numpy()
 
 
 def load_planet(bundle_dir: str | Path, env_id: str | None = None) -> PlaNetWorld:
