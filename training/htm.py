@@ -19,7 +19,8 @@ After training, the connectivity score is calibrated on pairs of the data (``cal
 scoring above it is connected), ``near_logit`` their median. The planner
 (``elast_ompl.baselines.htm``) builds its graph with them.
 
-Stored as ``<bundle>/baselines/htm/`` (config.json sealed, weights.pt, metrics/*.csv);
+Stored as ``<bundle>/baselines/htm/`` (config.json sealed, weights.pt in float16,
+metrics/*.csv);
 training resumes from ``htm/.work`` (each net is a stage of its own), config.json last.
 """
 
@@ -338,7 +339,7 @@ def train_htm(data: TrainingData, bundle_dir: str | Path, cfg: HTMCfg, *, seed: 
                             for k, v in r.final_metrics.items()} | cal,
                            sum(r.earlier_seconds for r in results))
         return finish_companion(out, work, nets, HTM_FORMAT, cfg, seed, model, parent_sha,
-                                data, merged, t0, **cal)
+                                data, merged, t0, half=True, **cal)
 
 
 class _Holder(nn.Module):
@@ -468,7 +469,8 @@ def refit_memory(data: TrainingData, bundle_dir: str | Path, seed: int | None = 
     cal = {"posterior_std": fit_prior(nets, data, cfg, seed=seed),
            **calibrate(nets, data, cfg, seed=seed)}
     weights = out / "weights.pt"
-    atomic_torch_save(nets.state_dict(), weights)
+    atomic_torch_save({k: v.half() if v.is_floating_point() else v
+                       for k, v in nets.state_dict().items()}, weights)
     conf = {**conf, **cal, "cfg": dataclasses.asdict(cfg), "weights_sha256": sha256_file(weights),
             "final_metrics": {**conf.get("final_metrics", {}), **cal},
             "refitted": time.strftime("%Y-%m-%dT%H:%M:%S")}
