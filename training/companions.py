@@ -27,6 +27,7 @@ from training.bundle import (
     read_json_object,
     seal_config,
     sha256_file,
+    short_env,
     write_json_atomic,
 )
 from training.data import TrainingData
@@ -34,7 +35,7 @@ from training.fit import FitResult, atomic_torch_save, prepare_work_dir
 from training.runtime import TrainedLatentModel
 
 __all__ = ["CompanionResult", "parent_bundle", "start_companion", "dataset_latents",
-           "finish_companion", "read_companion", "load_state", "cfg_from_dict"]
+           "finish_companion", "read_companion", "read_baseline", "load_state", "cfg_from_dict"]
 
 log = logging.getLogger(__name__)
 
@@ -182,6 +183,25 @@ def read_companion(out: Path, parent: dict, bundle_dir: Path, kind: str, fmt: st
             f"{conf['parent_weights_sha256'][:12]}), not the one now at {bundle_dir} "
             f"({parent['weights_sha256'][:12]}); retrain it with `{command} --overwrite`")
     return conf, torch.load(weights, weights_only=True)
+
+
+def read_baseline(bundle_dir: str | Path, kind: str, fmt: str, what: str,
+                  env_id: str | None = None) -> tuple[Path, dict, dict]:
+    """The directory, checked config.json and weights of the baseline ``kind`` stored
+    beside the bundle at ``bundle_dir`` (``<bundle>/baselines/<kind>``; ``read_companion``'s
+    checks), with the `elast train-baseline` command that (re)trains it in its messages."""
+    bundle_dir = Path(bundle_dir)
+    out = bundle_dir / "baselines" / kind
+    parent_path = bundle_dir / "config.json"
+    if not parent_path.exists():
+        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
+                          f"the {what} is loaded from beside its bundle")
+    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
+    short = short_env(parent.get("env_id", "ENV"))
+    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
+               f"--kind {kind}")
+    conf, state = read_companion(out, parent, bundle_dir, kind, fmt, what, command, env_id)
+    return out, conf, state
 
 
 def load_state(net: torch.nn.Module, state: dict, out: Path) -> None:

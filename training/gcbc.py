@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.bundle import BundleError, read_json_object, short_env
+from training.bundle import BundleError
 from training.companions import (
     CompanionResult,
     cfg_from_dict,
@@ -38,7 +38,7 @@ from training.companions import (
     finish_companion,
     load_state,
     parent_bundle,
-    read_companion,
+    read_baseline,
     start_companion,
 )
 from training.config import BASELINE_KINDS, GCBCCfg, VisualGCBCCfg
@@ -214,18 +214,9 @@ def load_goal_policy(bundle_dir: str | Path, kind: str,
                      env_id: str | None = None) -> LatentGoalPolicy | VisualGoalPolicy:
     """The ``kind`` ("gcbc" or "visual_gcbc") baseline stored beside the bundle at
     ``bundle_dir``; refuses one trained on another bundle, or for another ``env_id``."""
-    bundle_dir = Path(bundle_dir)
-    out = baseline_dir(bundle_dir, kind)
-    parent_path = bundle_dir / "config.json"
-    if not parent_path.exists():
-        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
-                          "a baseline is loaded from beside its bundle")
-    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
-    short = short_env(parent.get("env_id", "ENV"))
-    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
-               f"--kind {kind}")
-    conf, state = read_companion(out, parent, bundle_dir, kind, BASELINE_FORMAT,
-                                 f"{kind} baseline", command, env_id)
+    baseline_dir(bundle_dir, kind)  # an unknown kind is refused here
+    out, conf, state = read_baseline(bundle_dir, kind, BASELINE_FORMAT, f"{kind} baseline",
+                                     env_id)
     kw = dict(env_id=conf["env_id"], action_low=np.asarray(conf["action_low"], np.float32),
               action_high=np.asarray(conf["action_high"], np.float32))
     if kind == "gcbc":

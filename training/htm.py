@@ -38,14 +38,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.bundle import BundleError, read_json_object, short_env
+from training.bundle import BundleError, short_env
 from training.companions import (
     CompanionResult,
     cfg_from_dict,
     finish_companion,
     load_state,
     parent_bundle,
-    read_companion,
+    read_baseline,
     start_companion,
 )
 from training.data import TrainingData
@@ -405,17 +405,7 @@ PRIOR_KEYS = ("prior_means", "prior_chol", "prior_logw")
 
 
 def _read(bundle_dir: Path, env_id: str | None):
-    out = htm_dir(bundle_dir)
-    parent_path = bundle_dir / "config.json"
-    if not parent_path.exists():
-        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
-                          "the HTM baseline is loaded from beside its bundle")
-    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
-    short = short_env(parent.get("env_id", "ENV"))
-    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
-               "--kind htm")
-    conf, state = read_companion(out, parent, bundle_dir, "htm", HTM_FORMAT, "HTM baseline",
-                                 command, env_id)
+    out, conf, state = read_baseline(bundle_dir, "htm", HTM_FORMAT, "HTM baseline", env_id)
     cfg = cfg_from_dict(HTMCfg, conf["cfg"])
     blank = np.zeros((64, 64, 3), np.float32)
     nets = HTMNets(cfg, conf["action_dim"], blank, 1.0, blank if conf["has_context"] else None)

@@ -52,14 +52,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.bundle import BundleError, read_json_object, short_env
+from training.bundle import BundleError
 from training.companions import (
     CompanionResult,
     cfg_from_dict,
     finish_companion,
     load_state,
     parent_bundle,
-    read_companion,
+    read_baseline,
     start_companion,
 )
 from training.data import TrainingData
@@ -486,18 +486,8 @@ class PlaNetWorld:
 def load_planet(bundle_dir: str | Path, env_id: str | None = None) -> PlaNetWorld:
     """The PlaNet stored beside the bundle at ``bundle_dir``; refuses one trained beside
     another bundle, or for another ``env_id``."""
-    bundle_dir = Path(bundle_dir)
-    out = planet_dir(bundle_dir)
-    parent_path = bundle_dir / "config.json"
-    if not parent_path.exists():
-        raise BundleError(f"no complete model bundle at {bundle_dir} (config.json is missing); "
-                          "the PlaNet baseline is loaded from beside its bundle")
-    parent = read_json_object(parent_path, "model bundle", ("env_id", "weights_sha256"))
-    short = short_env(parent.get("env_id", "ENV"))
-    command = (f"elast train-baseline {short} --data data/{short} --model {bundle_dir} "
-               "--kind planet")
-    conf, state = read_companion(out, parent, bundle_dir, "planet", PLANET_FORMAT,
-                                 "PlaNet baseline", command, env_id)
+    out, conf, state = read_baseline(bundle_dir, "planet", PLANET_FORMAT, "PlaNet baseline",
+                                     env_id)
     cfg = cfg_from_dict(PlaNetCfg, conf["cfg"])
     net = PlaNet(cfg, conf["action_dim"], conf["has_context"])
     load_state(net, state, out)

@@ -22,7 +22,19 @@ from elast_ompl.planner.result import PlanResult, PlanStatus
 from elast_ompl.planner.tree import EdgeKind
 from elast_ompl.protocols import Calibration, LatentModel
 
-__all__ = ["CEMCfg", "cem_plan"]
+__all__ = ["CEMCfg", "cem_plan", "shifted_plan"]
+
+
+def shifted_plan(prev: np.ndarray | None, executed: int, horizon: int, low: np.ndarray,
+                 high: np.ndarray) -> np.ndarray | None:
+    """A warm start for the next CEM query: the previous plan's actions after the
+    ``executed`` ones, padded to ``horizon`` with the bounds' centre (None without a
+    previous plan)."""
+    if prev is None:
+        return None
+    rest = prev[executed:]
+    pad = np.repeat(((np.asarray(low) + np.asarray(high)) / 2)[None], horizon - len(rest), 0)
+    return np.vstack([rest, pad]) if len(rest) else pad
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from elast_ompl.baselines.cem import CEMCfg, cem_plan
+from elast_ompl.baselines.cem import CEMCfg, cem_plan, shifted_plan
 from elast_ompl.baselines.collocation import CollocationCfg, collocation_plan
 from elast_ompl.mpc import Episode, EpisodeResult, SequenceController
 from elast_ompl.planner.result import PlanResult
@@ -40,12 +40,8 @@ class CEMController(SequenceController):
     def plan_sequence(self, obs: np.ndarray, z: np.ndarray, k: int,
                       executed: int) -> PlanResult:
         model, cfg = self.episode.model, self.cfg
-        init = None
-        if cfg.warm_start and self._prev is not None:
-            rest = self._prev[executed:]
-            pad = np.repeat(((model.action_low + model.action_high) / 2)[None],
-                            cfg.horizon - len(rest), 0)
-            init = np.vstack([rest, pad]) if len(rest) else pad
+        init = (shifted_plan(self._prev, executed, cfg.horizon, model.action_low,
+                             model.action_high) if cfg.warm_start else None)
         plan = cem_plan(model, z, self.episode.z_goal, cfg, init_mean=init, seed=cfg.seed + k)
         self._prev = plan.actions
         return plan

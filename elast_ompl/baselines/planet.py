@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from elast_ompl.baselines.cem import shifted_plan
 from elast_ompl.mpc import Episode, EpisodeResult, SequenceController
 from elast_ompl.planner.cfg import resolve_goal_radius
 from elast_ompl.planner.result import PlanResult, PlanStatus
@@ -255,12 +256,8 @@ class PlaNetController(_RSSMController):
     def plan_sequence(self, obs: np.ndarray, z: np.ndarray, k: int,
                       executed: int) -> PlanResult:
         t0, cfg = time.perf_counter(), self.cfg
-        init = None
-        if cfg.warm_start and self._prev is not None:
-            rest = self._prev[executed:]
-            pad = np.repeat(((self.world.action_low + self.world.action_high) / 2)[None],
-                            cfg.horizon - len(rest), 0)
-            init = np.vstack([rest, pad]) if len(rest) else pad
+        init = (shifted_plan(self._prev, executed, cfg.horizon, self.world.action_low,
+                             self.world.action_high) if cfg.warm_start else None)
         actions, feats, ret = planet_cem(self.world, self.state, self.goal, cfg, init,
                                          seed=cfg.seed + k)
         self._prev = actions
