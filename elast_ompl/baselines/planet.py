@@ -89,6 +89,9 @@ class LatCoCfg:
             last iteration, grown geometrically between. Too small at the end: the states
             leave what the actions can reach and the plan's rollout does not follow them;
             too large at the start: the states cannot move from their initial rollout.
+            The final weight was compared on 10 BlockS easy validation cases: 100 solved 5,
+            1000 4, 10000 5 (``results/validation/BlockS_easy_latco_dyn_weight.json``): no
+            clear difference; 100 is the default.
         action_weight: the penalty on actions outside their bounds (squared excess).
         n_replan: steps executed from a plan (25, 3 in Hammer).
         goal_radius: as for PlaNetPlanCfg.
@@ -99,7 +102,7 @@ class LatCoCfg:
     iterations: int = 500
     lr: float = 0.05
     dyn_weight: float = 1.0
-    dyn_weight_final: float = 1000.0
+    dyn_weight_final: float = 100.0
     action_weight: float = 100.0
     n_replan: int = 25
     goal_radius: float | None = None

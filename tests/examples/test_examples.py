@@ -96,6 +96,7 @@ def test_cli_errors_are_clear(tmp_path):
 @pytest.mark.parametrize("extra", [
     ["--planner", "cem", "--cem-iterations", "2", "--cem-candidates", "64", "--cem-elite", "8"],
     ["--planner", "gcbc"],
+    ["--planner", "htm"],
     ["--planner", "elast", "--ablation", "no_rewire", "--n-iter", "1500"],
     ["--planner", "elast", "--shortcut", "1", "--n-iter", "1500"],
 ])
