@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from elast_ompl.baselines.cem import shifted_plan
+from elast_ompl.baselines.cem import CEMCfg, shifted_plan
 from elast_ompl.mpc import Episode, EpisodeResult, SequenceController
 from elast_ompl.planner.cfg import resolve_goal_radius
 from elast_ompl.planner.result import PlanResult, PlanStatus
@@ -47,33 +47,10 @@ __all__ = ["PlaNetPlanCfg", "LatCoCfg", "PlaNetController", "LatCoController",
            "planet_cem", "latco_plan", "rollout"]
 
 
-@dataclass(frozen=True)
-class PlaNetPlanCfg:
-    """CEM on the RSSM (appendix Table 7): ``horizon`` H, ``candidates`` K, ``iterations``
-    I, ``elite``; ``init_std`` and ``min_std`` as fractions of the half action range, as
-    for CPC-CEM (``elast_ompl.baselines.cem.CEMCfg``); ``n_replan`` steps executed from
-    a plan (C.4: 25, 3 in Hammer); replan k uses ``seed + k``."""
-
-    horizon: int = 50
-    candidates: int = 1000
-    iterations: int = 10
-    elite: int = 100
-    init_std: float = 1.0
-    min_std: float = 0.05
-    warm_start: bool = True
-    n_replan: int = 25
-    goal_radius: float | None = None
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if min(self.horizon, self.candidates, self.iterations, self.elite, self.n_replan) < 1:
-            raise ValueError("invalid PlaNetPlanCfg: sizes must be positive integers")
-        if self.elite >= self.candidates:
-            raise ValueError(f"invalid PlaNetPlanCfg: elite ({self.elite}) must be smaller "
-                             f"than candidates ({self.candidates})")
-
-    def replace(self, **changes) -> PlaNetPlanCfg:
-        return dataclasses.replace(self, **changes)
+#: PlaNet's CEM (appendix Table 7: H 50, K 1000, I 10, 100 elites) has CPC-CEM's parameters,
+#: warm start and replanning (``n_replan``: 25, 3 in Hammer; replan k uses ``seed + k``);
+#: its ``action_sampler`` stays "uniform" (PlaNet has no action proposal).
+PlaNetPlanCfg = CEMCfg
 
 
 @dataclass(frozen=True)
