@@ -80,7 +80,8 @@ def htm_quality(memory, ds, context_of, n: int = 1000, seed: int = 0) -> dict:
         pos.append(lg[0])
         neg.append(lg[1])
     pos, neg = np.array(pos), np.array(neg)
-    auc = float((pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
+    from training.htm import pair_auc
+    auc = pair_auc(pos, neg)
     return {"connect_auc_heldout": auc, "pairs": n,
             "pos_above_edge": float((pos >= memory.edge_logit).mean()),
             "neg_above_edge": float((neg >= memory.edge_logit).mean())}

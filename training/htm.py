@@ -262,6 +262,12 @@ def fit_prior(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> 
     return float(np.concatenate(stds).mean())
 
 
+def pair_auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """The probability that a positive pair scores above a negative one (ties count half)."""
+    pos, neg = np.asarray(pos)[:, None], np.asarray(neg)[None, :]
+    return float((pos > neg).mean() + 0.5 * (pos == neg).mean())
+
+
 def calibrate(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> dict:
     """Connectivity thresholds and AUC on pairs of the data: positives ``max_gap`` or
     fewer steps apart, negatives frames of random other episodes (of the same context)."""
@@ -282,7 +288,7 @@ def calibrate(nets: HTMNets, data: TrainingData, cfg: HTMCfg, seed: int = 0) -> 
         pos = (e0 @ nets.w * nets.embed(torch.from_numpy(data.obs[ep, t + k]), ctx)).sum(-1)
         neg = (e0 @ nets.w * nets.embed(torch.from_numpy(data.obs[other, t_o]), ctx)).sum(-1)
     pos, neg = pos.numpy(), neg.numpy()
-    auc = float((pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None]).mean())
+    auc = pair_auc(pos, neg)
     return {"edge_logit": float(np.quantile(pos, cfg.edge_quantile)),
             "near_logit": float(np.median(pos)), "connect_auc": auc}
 
