@@ -181,9 +181,9 @@ def load_model(env_id: str, model: str | None, action_sampler: str | None = None
     except BundleError as e:
         raise CommandError(str(e)) from None
     if action_sampler not in (None, "uniform"):
-        from elast_ompl.planner.actions import proposal_of
+        from elast_ompl.planner.actions import check_proposal
         try:
-            proposal_of(loaded, action_sampler)
+            check_proposal(loaded, action_sampler)
         except ValueError as e:
             if sampler_given:
                 raise CommandError(f"--action-sampler {action_sampler}: {path}: {e}") from None

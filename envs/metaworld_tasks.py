@@ -22,7 +22,8 @@ All three share one design (docs/ENVIRONMENTS.md gives the reasons and the measu
   (``state_names``); ``info["success"]``: Metaworld's ``evaluate_state``; success terminates,
   the appendix Table 6 limit (75 steps) truncates; reward ``float(success)``;
 - a test case draws the hand start from the task's box and the objects from Metaworld's own
-  range, runs the bundled scripted policy (``metaworld.policies``) from there and takes as
+  range, runs the bundled scripted policy (``metaworld.policies``; Hammer's own grasp on the
+  tracking hand, ``HammerEnv.scripted_action``) from there and takes as
   goal the simulator state a few steps after it first succeeds (saved, so the goal image is
   exact); starts where the scripted policy fails within the limit are redrawn.
 
@@ -131,8 +132,9 @@ class MetaworldCfg:
     correlates 0.14-0.32 with its own action, and neither a one-step policy nor one-step
     dynamics can be learned from images. With 40 substeps it correlates 0.99-1.0 and the
     hand moves 0.88-0.96 of the commanded a cm (docs/ENVIRONMENTS.md, "The hand's lag").
-    0: Metaworld's own dynamics (Hammer's default: its scripted policy, tuned to the lagging
-    hand, then fails to grasp from every start within the step limit)."""
+    0: Metaworld's own dynamics (Hammer then plays with Metaworld's own scripted policy,
+    which grasps only with the lagging hand; with the tracking hand it has its own grasp,
+    ``HammerEnv.scripted_action``)."""
     settle_steps: int = 15
     """Steps with the hand held still and the gripper open after Metaworld's reset, before an
     episode starts: Metaworld drops the hammer into the table top and it takes about 12
@@ -567,14 +569,46 @@ class HammerEnv(MetaworldEnv):
     object_names = ("hammer_x", "hammer_y", "hammer_z", "hammer_qw", "hammer_qx",
                     "hammer_qy", "hammer_qz", "nail")
     motion_groups = {"hammer": (4, 5, 6), "nail": (11,)}
-    default_track_substeps = 0
     hand_box = ((-0.15, 0.40, 0.15), (0.15, 0.45, 0.25))
     camera = (150.0, -30.0, 1.05, (0.05, 0.62, 0.12))
     straight_grab = 1.0
+    grasp_offset: ClassVar[tuple[float, float, float]] = (-0.04, 0.0, 0.02)
+    """Where the hand closes on the handle, from the hammer's position (m): Metaworld's
+    policy's point on the handle (-0.04, 0, -0.01), raised 3 cm to where the open fingers
+    stop against it."""
+    strike_pos: ClassVar[tuple[float, float, float]] = (0.05, 0.71, 0.16)
+    """Hand position with the hammer's head on the nail (Metaworld's policy's goal)."""
 
     def _objects(self) -> np.ndarray:
         nail = float(self._mw.data.joint("NailSlideJoint").qpos[0])
         return np.append(self._mw_obs[4:11], nail)
+
+    def scripted_action(self) -> np.ndarray:
+        """The scripted grasp and strike of the tracking hand (``track_substeps`` > 0);
+        Metaworld's bundled policy for its own lagging hand (0).
+
+        Metaworld's policy starts closing the gripper while the hand is still 10 cm above
+        the handle, which works only because its hand lags: a tracking hand gets there with
+        the fingers already shut on the handle's top and never grasps (0 of 20 starts). This
+        one opens the gripper over the handle, descends, closes there, and once the hammer is
+        held (gripper closed, the hammer at the hand or lifted off the table) carries it to
+        the nail's height and plane and drives it: 30 of 30 validation starts within 48-66
+        steps (docs/ENVIRONMENTS.md, "Hammer's grasp")."""
+        if not self.cfg.track_substeps:
+            return super().scripted_action()
+        o = self._mw_obs
+        hand, opening, hammer = o[:3], o[3], o[4:7]
+        grasp = hammer + np.asarray(self.grasp_offset)
+        strike = np.asarray(self.strike_pos)
+        held = opening < 0.6 and (np.linalg.norm(hand - grasp) < 0.05 or hammer[2] > 0.04)
+        if held:  # to the nail's x-z plane first, then along y onto the nail
+            far = np.linalg.norm(hand[[0, 2]] - strike[[0, 2]]) > 0.02
+            target, grip = (np.array([strike[0], hand[1], strike[2]]) if far else strike), 1.0
+        elif np.linalg.norm(hand[:2] - grasp[:2]) > 0.015:  # over the handle, open
+            target, grip = grasp + np.array([0.0, 0.0, 0.08]), -1.0
+        else:  # down onto the handle, open; close once there
+            target, grip = grasp, (-1.0 if hand[2] - grasp[2] > 0.01 else 1.0)
+        return np.append(np.clip(25.0 * (target - hand), -1.0, 1.0), grip).astype(np.float32)
 
 
 ENVS: dict[str, type[MetaworldEnv]] = {"Button": ButtonEnv, "Drawer": DrawerEnv,

@@ -186,6 +186,13 @@ class TrainedLatentModel:
         self.action_proposal = (None if proposal is None or (self.has_context and self._c is None)
                                 else proposal.with_context(self._c))
 
+    @property
+    def stored_action_proposal(self):
+        """The bundle's action proposal, whether or not a context is bound (None: the bundle
+        has none); ``action_proposal`` is it bound to the context, what the planner draws
+        from."""
+        return self._proposal
+
     # --- context --------------------------------------------------------------------
     @property
     def context_vector(self) -> np.ndarray | None:

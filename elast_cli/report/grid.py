@@ -21,6 +21,7 @@ from pathlib import Path
 
 from elast_cli.common import MODELS_DIR
 from elast_cli.planning import COMPANION_OF, PlanSettings
+from elast_ompl.planner import env_defaults
 from training.paths import DATA_DIR
 from training.paths import REPO_ROOT as REPO
 
@@ -60,14 +61,17 @@ ABLATION_GRID: dict[str, tuple[tuple[str, ...], str]] = {
     "single_model": (("BlockS-hard", "BlockAsym"), "single dynamics model (D.3)"),
     "no_rewire": (("BlockS-hard", "BlockAsym"), "no rewiring (D.4)"),
     "no_sparse": (("BlockS-hard", "BlockAsym"), "p_sparse = 0 (D.5)"),
-    # not an ablation: D.10's future work, ELAST with the learned action proposal
-    # (``--action-sampler learned``), on the tasks where uniform actions fall short and on
-    # the block tasks, where it must not hurt
-    "learned_actions": (("BlockS-hard", "BlockAsym", "BlockParam", "BlockParam8", "Button",
-                         "Drawer", "Hammer"), "learned action proposals (ours)"),
+    # not ablations: D.10's future work, ELAST with the learned action proposal
+    # (``--action-sampler learned``) on the block tasks, whose default is uniform (it must
+    # not hurt there), and the paper's uniform actions on the tasks whose default is the
+    # goal-conditioned proposal (chosen on validation cases, docs/PLANNER.md)
+    "learned_actions": (("BlockS-hard", "BlockAsym", "BlockParam", "BlockParam8"),
+                        "learned action proposal (ours)"),
+    "uniform_actions": (("Button", "Drawer", "Hammer"), "uniform actions (the paper's)"),
 }
-#: grid variants that plan with the bundle's learned action proposal
-SAMPLER_VARIANTS = {"learned_actions": "learned"}
+#: grid variants that change only ELAST's action sampler (``ElastCfg.action_sampler``); a
+#: variant never runs on a task whose default sampler it is (that is the main cell)
+SAMPLER_VARIANTS = {"learned_actions": "learned", "uniform_actions": "uniform"}
 #: variants that are models (trained with `elast train --encoder ...`), not planner settings
 MODEL_ABLATIONS = ("vae", "vae_dyn")
 #: D.6: success against planning time on BlockS-hard (the defaults are the main cells)
@@ -155,10 +159,20 @@ class Cell:
     def baseline(self) -> str | None:
         """The companion model the cell needs beside its bundle: a baseline's own model
         (GCBC, visual GCBC, PlaNet: LatCo plans on PlaNet's; HTM), or the action proposal
-        ("proposal") of a learned-sampler variant; None."""
+        ("proposal") of an ELAST cell that plans with a learned sampler; None."""
         if self.method in COMPANION_OF:
             return COMPANION_OF[self.method]
-        return "proposal" if self.variant in SAMPLER_VARIANTS else None
+        if self.method == "elast" and self.sampler != "uniform":
+            return "proposal"
+        return None
+
+    @property
+    def sampler(self) -> str | None:
+        """ELAST's action sampler in this cell: its variant's, else the task's default
+        (``PLANNER_DEFAULTS``); None for the other methods."""
+        if self.method != "elast":
+            return None
+        return SAMPLER_VARIANTS.get(self.variant) or env_defaults(self.env).action_sampler
 
     @cached_property
     def settings(self) -> PlanSettings:

@@ -57,16 +57,18 @@ SHORTFALLS: dict[str, str] = {
               "6's steps short of the closed drawer (the episodes figure shows one). Its latent "
               "ranks states poorly (Spearman 0.18 against the state distance, one-step error "
               "0.45 d_avg), as Button's does (docs/MODELS.md, \"Button and Drawer\").",
-    "Hammer": "0 % (seed 0); none of 20 validation cases with the paper's settings or "
-              "either learned proposal. Hammer keeps Metaworld's lagging hand (its scripted "
-              "policy grasps only with it), so its latent predicts a step worst of all tasks "
-              "(0.77 d_avg) and the hand never reaches the hammer (docs/MODELS.md, "
-              "\"Hammer\"): the tracking hand with an own scripted grasp is the next step. "
-              "Seeds 1 and 2 and the baselines are not run.",
+    "Hammer": "far below the other tasks. Its model of the tracking hand (with an own "
+              "scripted grasp: docs/ENVIRONMENTS.md, \"Hammer's grasp\") is the best "
+              "Metaworld model (one-step error 0.33 d_avg, latent against state 0.92), but "
+              "the plans rarely make the grasp: the hand hovers over the handle and the "
+              "hammer stays where it was (the episodes figure shows one). Uniform actions "
+              "solve less than the goal proposal; three times the budget doubled the "
+              "proposal's validation successes, 6 of 20 against 3 of 20, and left uniform "
+              "at 0 (docs/MODELS.md, \"Hammer\"). The baselines are not run.",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
-             "approximate; ten times the heads' budget and a CPC horizon of 3 do not help "
-             "(docs/MODELS.md, \"The Metaworld and cable tasks\"). Its test cells are run "
-             "once a model plans.",
+             "approximate; ten times the heads' budget, a CPC horizon of 3 and 5000 encoder "
+             "iterations (quick: 1500) do not help (docs/MODELS.md, \"The Metaworld and cable "
+             "tasks\"). Its test cells are run once a model plans.",
 }
 
 Agg = dict[tuple[str, str], dict]
@@ -218,15 +220,24 @@ def ablation_tables(agg: Agg, tasks: list[str], n_seeds: int) -> list[str]:
                   lambda e: fmt_success(e, n_seeds), abl_tasks)
     lines += table(agg, "Ablations of ELAST: steps to success", abl,
                    lambda e: fmt_num(e, "steps", ".1f"), abl_tasks)
-    for v in SAMPLER_VARIANTS:
-        v_tasks = [t for t in tasks if t in ABLATION_GRID[v][0]]
-        rows = [("elast", "ELAST (uniform actions)"), (f"elast[{v}]", ABLATION_GRID[v][1])]
-        if v_tasks and any(n == f"elast[{v}]" for _, n in agg):
-            lines += table(agg, "Learned action proposals: success rate (%)", rows,
-                           lambda e: fmt_success(e, n_seeds), v_tasks)
-            lines += table(agg, "Learned action proposals: steps to success", rows,
-                           lambda e: fmt_num(e, "steps", ".1f"), v_tasks)
+    v_tasks = [t for t in tasks if any(t in ABLATION_GRID[v][0] for v in SAMPLER_VARIANTS)]
+    rows = [("elast", "ELAST, the task's default sampler (below)")] + [
+        (f"elast[{v}]", ABLATION_GRID[v][1]) for v in SAMPLER_VARIANTS
+        if any(n == f"elast[{v}]" for _, n in agg)]
+    if v_tasks and len(rows) > 1:
+        lines += table(agg, "Action samplers: success rate (%)", rows,
+                       lambda e: fmt_success(e, n_seeds), v_tasks)
+        lines += table(agg, "Action samplers: steps to success", rows,
+                       lambda e: fmt_num(e, "steps", ".1f"), v_tasks)
+        lines += ["Each task's default sampler (`PLANNER_DEFAULTS`; \"learned_goal\" is the "
+                  "proposal given the latent goal too): " + ", ".join(
+                      f"{t} {default_sampler(t)}" for t in v_tasks) + ".", ""]
     return lines
+
+
+def default_sampler(task: str) -> str:
+    """The action sampler ELAST plans with on ``task`` by default."""
+    return Cell(task, "elast").sampler
 
 
 def sweep_table(agg: Agg, n_seeds: int) -> list[str]:

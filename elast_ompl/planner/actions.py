@@ -27,7 +27,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ActionProposal", "ProposalControls", "proposal_of", "noise_dim"]
+__all__ = ["ActionProposal", "ProposalControls", "check_proposal", "proposal_of", "noise_dim"]
 
 
 def noise_dim(action_dim: int) -> int:
@@ -55,6 +55,23 @@ def proposal_of(model, sampler: str) -> ActionProposal | None:
     if sampler == "uniform":
         return None
     prop = getattr(model, "action_proposal", None)
+    if prop is None and getattr(model, "stored_action_proposal", None) is not None:
+        raise ValueError(f"action_sampler={sampler!r}: the model's action proposal reads the "
+                         "context, and no context image is bound: bind_context(image) first")
+    return _checked(model, prop, sampler)
+
+
+def check_proposal(model, sampler: str) -> None:
+    """Refuse, before any planning, a model that cannot serve ``sampler``: what
+    ``proposal_of`` would refuse, except that a parameterised model's proposal counts
+    before its context is bound (it is bound per episode)."""
+    if sampler != "uniform":
+        stored = getattr(model, "stored_action_proposal", None)
+        _checked(model, stored if stored is not None else getattr(model, "action_proposal",
+                                                                     None), sampler)
+
+
+def _checked(model, prop, sampler: str) -> ActionProposal:
     why = getattr(model, "action_proposal_error", None)
     if prop is None and why:
         raise ValueError(f"action_sampler={sampler!r} needs the model's action proposal, "

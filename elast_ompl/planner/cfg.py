@@ -296,7 +296,12 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
                           executor="plan", action_sampler="learned_goal"),
     "Drawer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
                           executor="plan", action_sampler="learned_goal"),
-    "Hammer": EnvDefaults(n_iter=500, n_replan=3),
+    # Hammer (tracking hand, own scripted grasp): Drawer's settings, chosen on validation
+    # cases 1000-1019: 3 of 20 with the goal proposal or the state-only one, 0 of 20 with
+    # uniform actions or with the appendix's n_iter 500 and replanning every 3 steps
+    # (docs/MODELS.md, "Hammer")
+    "Hammer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
+                          executor="plan", action_sampler="learned_goal"),
     "Cable": EnvDefaults(n_iter=5000, n_replan=25),
     "CableParam": EnvDefaults(n_iter=5000, n_replan=25),
 }

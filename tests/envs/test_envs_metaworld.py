@@ -176,3 +176,19 @@ def test_collect_and_load_dataset(tmp_path):
     assert resumed.shards_written == 0 and resumed.shards_skipped == 2
     m = ENVS["Drawer"].object_motion(d.states)
     assert f"drawer: moved in {m.moved['drawer']:.3f} of episodes" in motion_summary(d)
+
+
+def test_hammer_grasps_with_the_tracking_hand(made, tasks):
+    """Hammer plays with the tracking hand like the other tasks; Metaworld's own policy,
+    which closes the gripper 10 cm above the handle, then never grasps, and the scripted
+    grasp of ``HammerEnv.scripted_action`` lifts the hammer and drives the nail."""
+    u = made["Hammer"].unwrapped
+    assert u.cfg.track_substeps == 40
+    task = tasks["Hammer"][0]
+    bundled = super(type(u), u).scripted_action  # Metaworld's policy, on the same hand
+    u.reset(options={"task": task})
+    for _ in range(75):
+        u._sim_step(bundled())
+    assert not u.is_success() and u.state()[6] < 0.04  # the hammer never left the table
+    r = u.rollout(task, "scripted")
+    assert r.success and r.states[:, 6].max() > 0.08 and r.states[-1, 11] > 0.09

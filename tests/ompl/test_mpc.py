@@ -89,8 +89,11 @@ def test_nan_model_raises_clearly():
 
 
 def test_for_env_defaults():
-    cfg = MPCCfg.for_env("Hammer")
-    assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (3, None, 500)
+    cfg = MPCCfg.for_env("Reach")
+    assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (25, None, 7500)
+    cfg = MPCCfg.for_env("Hammer")  # held expansions, the plan executor, the goal proposal
+    assert (cfg.n_replan, cfg.planner.n_iter, cfg.executor) == (25, 10000, "plan")
+    assert cfg.planner.action_sampler == "learned_goal" and cfg.planner.max_duration == 3
 
 
 def test_the_step_limit_is_n_max_or_the_environments_own():

@@ -112,3 +112,26 @@ def test_the_mixture_learns_a_thin_set_of_useful_actions():
     for seed in (0, 1):
         assert not plan(m, zs, zg, ElastCfg(n_iter=2500, seed=seed)).exact
         assert plan(m, zs, zg, ElastCfg(n_iter=2500, seed=seed, action_sampler="learned")).exact
+
+
+def test_a_context_models_proposal_counts_before_its_context_is_bound(
+        tmp_path, tiny_ctx_bundle, dot_ctx_data):
+    """A parameterised task's proposal reads the context vector, so it is drawable only once
+    a context is bound; the check made when a model loads (``check_proposal``, before any
+    episode) must still find it there. (It did not: BlockParam's learned-proposal grid cells
+    were refused with "this one has none".)"""
+    from elast_ompl.planner.actions import check_proposal, proposal_of
+    out = tmp_path / "b"
+    shutil.copytree(tiny_ctx_bundle, out, ignore=shutil.ignore_patterns("baselines", "proposal"))
+    torch.set_num_threads(1)
+    train_proposal(dot_ctx_data, out, proposal_profile("tiny"), progress=False)
+    model = load_bundle(out)
+    assert model.action_proposal is None and model.stored_action_proposal is not None
+    check_proposal(model, "learned_goal")  # no refusal
+    with pytest.raises(ValueError, match="bind_context"):
+        proposal_of(model, "learned")
+    bound = model.bind_context(dot_ctx_data.context_images[0])
+    assert proposal_of(bound, "learned_goal") is bound.action_proposal
+    bare = load_bundle(tiny_ctx_bundle)
+    with pytest.raises(ValueError, match="elast train-proposal"):
+        check_proposal(bare, "learned")

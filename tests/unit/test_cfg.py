@@ -7,18 +7,19 @@ def test_table3_defaults():
     cfg = ElastCfg()
     assert (cfg.p_uniform, cfg.p_sparse, cfg.p_goal) == (0.2, 0.78, 0.02)
     assert (cfg.r_neigh_scale, cfg.r_discard_scale) == (1.5, 0.5)
-    # Drawer and Button replan every 25 steps, not A.1.2's 50, with their held expansions and
-    # the plan executor (chosen on validation cases; docs/PLANNER.md); Button's n_iter 10000
+    # Drawer, Button and Hammer replan every 25 steps, not A.1.2's 50 (Hammer's: 3), with
+    # their held expansions and the plan executor (chosen on validation cases;
+    # docs/PLANNER.md); Button's and Hammer's n_iter 10000
     expect = {"BlockS": (10000, 50), "Drawer": (10000, 25), "Button": (10000, 25),
               # BlockAsym: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
-              "Reach": (7500, 25), "Hammer": (500, 3), "BlockAsym": (10000, 25),
+              "Reach": (7500, 25), "Hammer": (10000, 25), "BlockAsym": (10000, 25),
               "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
               "Cable": (5000, 25), "CableParam": (5000, 25)}
     assert set(PLANNER_DEFAULTS) == set(expect)
     for env, (n_iter, n_replan) in expect.items():
         d = env_defaults(env)
         assert (d.n_iter, d.n_replan) == (n_iter, n_replan)
-    assert ElastCfg.for_env("Hammer", seed=3).n_iter == 500
+    assert ElastCfg.for_env("Reach", seed=3).n_iter == 7500
     # Table 6's step limits are the environments' (envs.STEP_LIMITS, tests/envs), not here
     assert not hasattr(env_defaults("Reach"), "n_max")
 

@@ -419,3 +419,18 @@ def test_an_interrupted_grid_task_stops_its_child_process():
     r = run_child([sys.executable, "-c", "import sys; print('out'); sys.exit(3)"])
     assert isinstance(r, subprocess.CompletedProcess) and r.returncode == 3
     assert r.stdout.strip() == "out"
+
+
+def test_sampler_variants_differ_from_each_task_default():
+    """A sampler variant is a comparison: it never runs where it is the task's default
+    sampler (that is the main ELAST cell), and it needs the proposal exactly when its
+    sampler is a learned one, as the main cell of a task whose default is learned does."""
+    for variant, sampler in report.grid.SAMPLER_VARIANTS.items():
+        for task in report.ABLATION_GRID[variant][0]:
+            assert Cell(task, "elast").sampler != sampler, (variant, task)
+            c = Cell(task, "elast", variant, 0)
+            assert c.sampler == sampler
+            assert c.baseline == (None if sampler == "uniform" else "proposal")
+    assert Cell("Drawer", "elast").baseline == "proposal"  # its default is learned_goal
+    assert Cell("BlockS-hard", "elast").baseline is None
+    assert Cell("Drawer", "rrt").sampler is None
