@@ -589,11 +589,11 @@ class HammerEnv(MetaworldEnv):
 
         Metaworld's policy starts closing the gripper while the hand is still 10 cm above
         the handle, which works only because its hand lags: a tracking hand gets there with
-        the fingers already shut on the handle's top and never grasps (0 of 20 starts). This
+        the fingers already shut on the handle's top and never grasps. This
         one opens the gripper over the handle, descends, closes there, and once the hammer is
         held (gripper closed, the hammer at the hand or lifted off the table) carries it to
-        the nail's height and plane and drives it: 30 of 30 validation starts within 48-66
-        steps (docs/ENVIRONMENTS.md, "Hammer's grasp")."""
+        the nail's height and plane and drives it: every one of 50 raw starts within the
+        75-step limit (docs/ENVIRONMENTS.md, "Hammer's grasp", the test-case table)."""
         if not self.cfg.track_substeps:
             return super().scripted_action()
         o = self._mw_obs

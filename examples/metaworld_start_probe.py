@@ -24,8 +24,8 @@ from training.paths import MODELS_DIR
 
 def start_box_coverage(data: str, env) -> None:
     """How much of a dataset lies in the test cases' start box of the hand (every plan
-    starts there): the share of all states and of the episodes' first states; and the share
-    of episodes that move each object (by more than 1 cm)."""
+    starts there): the share of all states and of the episodes' first states; the share of
+    episodes that move each object (by more than 1 cm); Hammer's, those that grasp."""
     import glob
     lo, hi = (np.asarray(b) for b in env.hand_box)
     states = np.concatenate([np.load(f)["states"]
@@ -34,6 +34,12 @@ def start_box_coverage(data: str, env) -> None:
     moved = type(env).object_motion(states).moved
     print("data: episodes that move " + ", ".join(f"the {k}: {100 * v:.0f} %"
                                                   for k, v in moved.items()))
+    if "hammer" in moved:  # a grasp inside the recorded window: on the table, later lifted
+        z = states[..., 6]
+        was_down = np.minimum.accumulate(z, axis=1) < 0.035
+        grasped = (was_down[:, :-1] & (z[:, 1:] > 0.05)).any(axis=1)
+        print(f"data: {100 * grasped.mean():.0f} % of the episodes grasp and lift the hammer "
+              "(from the table to 5 cm up) inside the recorded window")
     inside = np.all((hands >= lo) & (hands <= hi), axis=-1)
     print(f"data: {100 * inside.mean():.1f} % of the states and {100 * inside[:, 0].mean():.1f}"
           f" % of the episodes' first states lie in the start box ({len(hands)} episodes)")

@@ -231,13 +231,8 @@ def ablation_tables(agg: Agg, tasks: list[str], n_seeds: int) -> list[str]:
                        lambda e: fmt_num(e, "steps", ".1f"), v_tasks)
         lines += ["Each task's default sampler (`PLANNER_DEFAULTS`; \"learned_goal\" is the "
                   "proposal given the latent goal too): " + ", ".join(
-                      f"{t} {default_sampler(t)}" for t in v_tasks) + ".", ""]
+                      f"{t} {Cell(t, 'elast').sampler}" for t in v_tasks) + ".", ""]
     return lines
-
-
-def default_sampler(task: str) -> str:
-    """The action sampler ELAST plans with on ``task`` by default."""
-    return Cell(task, "elast").sampler
 
 
 def sweep_table(agg: Agg, n_seeds: int) -> list[str]:
