@@ -14,7 +14,8 @@ import numpy as np
 
 #: env settings added after datasets were first recorded, with the value data recorded
 #: before them was collected with (a recorded ``env_cfg`` without the key ran with it)
-LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0, "data_policy.start_share": 0.0}
+LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0, "data_policy.start_share": 0.0,
+                                       "data_policy.lead_in_max": 0}
 """Values that settings added later had before they existed, by dotted name (a nested
 config's field as ``"data_policy.start_share"``): records from before the setting lack it."""
 
@@ -35,6 +36,8 @@ def settings_differ(recorded: dict, now: dict, ignore: tuple[str, ...] = (),
                 out += settings_differ(recorded[k], v, ignore, name + ".")
             elif recorded[k] != v:
                 out.append(name)
+        elif isinstance(v, dict):  # a nested config added later: its fields' legacy values
+            out += settings_differ({}, v, ignore, name + ".")
         elif name in LEGACY_CFG_DEFAULTS and LEGACY_CFG_DEFAULTS[name] != v:
             out.append(name)
     return sorted(out)

@@ -108,6 +108,24 @@ def _import_mujoco() -> Any:
 
 
 @dataclass(frozen=True)
+class CableDataPolicyCfg:
+    """Where the data episodes start. Each starts at a predefined configuration drawn
+    uniformly; a ``lead_in_share`` of them then move the cable, unrecorded, for a uniform
+    number of steps in [0, ``lead_in_max``] with the retrace controller towards another
+    configuration drawn uniformly, so that recorded episodes also start on the way between
+    two configurations, which random steps from a configuration rarely reach (docs/MODELS.md,
+    "Cable: the data between the configurations"). The recorded steps are uniform random
+    actions either way."""
+
+    lead_in_max: int = 30
+    """Most lead-in steps (the retrace controller needs 14-34 steps between two
+    configurations on the validation cases). 0: every episode starts at a configuration
+    (the datasets from before this setting)."""
+    lead_in_share: float = 0.5
+    """Share of episodes that take the lead-in; read only where ``lead_in_max`` > 0."""
+
+
+@dataclass(frozen=True)
 class CableCfg:
     """Physical, task and rendering constants of the cable environments (SI units)."""
 
@@ -191,6 +209,8 @@ class CableCfg:
     """Multisampling of the offscreen buffer: without it the 2.3 px cable is aliased."""
     max_tries: int = 200
     """Draws per test case (or layout) before ``sample_task`` (``sample_context``) gives up."""
+    data_policy: CableDataPolicyCfg = CableDataPolicyCfg()
+    """How the data episodes start (``collect_episode``)."""
 
     @property
     def substeps(self) -> int:
@@ -867,14 +887,8 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         limit = self.max_steps if limit is None else limit
         success = self._info()["success"]
         while not success and len(states) <= limit:
-            e = self.end_position
-            while k < len(path) - 1 and (
-                    np.linalg.norm(path[k] - e) < lookahead * self.cfg.max_step or stall >= 3):
-                k, stall = k + 1, 0
-            a = np.clip((path[k] - e) / self.cfg.max_step, -1.0, 1.0).astype(np.float32)
-            self._simulate(a)
+            a, k, stall = self._follow_path(path, k, stall, lookahead)
             actions.append(a)
-            stall = stall + 1 if np.linalg.norm(self.end_position - e) < 2e-3 else 0
             states.append(self.state())
             ends.append(self.end_position)
             success = self.distance(states[-1], task.goal) <= self.cfg.goal_tol
@@ -883,19 +897,43 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                              states=np.stack(states), ends=np.stack(ends).astype(np.float32),
                              actions=np.asarray(actions, np.float32).reshape(-1, 2))
 
+    def _follow_path(self, path: np.ndarray, k: int, stall: int, lookahead: float = 2.0
+                     ) -> tuple[np.ndarray, int, int]:
+        """One step of the driven end along ``path`` (k, 2): aim at the first node from
+        ``k`` on more than ``lookahead`` max steps away (or the next one after 3 steps
+        without progress) and simulate; (action, new k, new stall count)."""
+        e = self.end_position
+        while k < len(path) - 1 and (
+                np.linalg.norm(path[k] - e) < lookahead * self.cfg.max_step or stall >= 3):
+            k, stall = k + 1, 0
+        a = np.clip((path[k] - e) / self.cfg.max_step, -1.0, 1.0).astype(np.float32)
+        self._simulate(a)
+        stall = stall + 1 if np.linalg.norm(self.end_position - e) < 2e-3 else 0
+        return a, k, stall
+
     # -- data -------------------------------------------------------------------------------
     def collect_episode(self, rng: np.random.Generator, horizon: int,
                         context: np.ndarray | None = None, hold: tuple[int, int] = (1, 6)
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One data episode: from a predefined configuration of the layout drawn uniformly,
+        """One data episode: from a predefined configuration of the layout drawn uniformly
+        (after the unrecorded lead-in towards another one, ``CableDataPolicyCfg``),
         uniform random actions, each held for a uniform number of steps in ``hold`` (as the
         block datasets). obs (T+1, S, S, 3) uint8, actions (T, 2) float32, states (T+1,
         len(state_names)) float32; everything random comes from ``rng``."""
         if self.is_parameterised and context is None:
             raise ValueError(f"{self.name} needs the episode's context")
         names = self.configurations(context)
-        self.reset(options={"config": names[int(rng.integers(len(names)))],
-                            "context": context})
+        first = names[int(rng.integers(len(names)))]
+        self.reset(options={"config": first, "context": context})
+        p = self.cfg.data_policy
+        # no draws without a lead-in: the random stream of the datasets from before it
+        if p.lead_in_max > 0 and rng.random() < p.lead_in_share:
+            others = [n for n in names if n != first]
+            target = self.laid_nodes(others[int(rng.integers(len(others)))], context)
+            path, k, stall = self.retrace_path(self.nodes(), target), 0, 0
+            for _ in range(int(rng.integers(0, p.lead_in_max + 1))):
+                _, k, stall = self._follow_path(path, k, stall)
+            self._obs = self.render_image()
         S = self.cfg.image_size
         obs = np.empty((horizon + 1, S, S, 3), np.uint8)
         actions = np.empty((horizon, 2), np.float32)

@@ -66,9 +66,12 @@ SHORTFALLS: dict[str, str] = {
               "proposal's validation successes, 6 of 20 against 3 of 20, and left uniform "
               "at 0 (docs/MODELS.md, \"Hammer\"). The baselines are not run.",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
-             "approximate; ten times the heads' budget, a CPC horizon of 3 and 5000 encoder "
-             "iterations (quick: 1500) do not help (docs/MODELS.md, \"The Metaworld and cable "
-             "tasks\"). Its test cells are run once a model plans.",
+             "approximate; ten times the heads' budget, a CPC horizon of 3, 5000 encoder "
+             "iterations (quick: 1500) and a dataset that covers the way between the "
+             "configurations (98 % of the reference paths' states within the success "
+             "tolerance, 67 % before) do not help: the ensemble's one-step error along those "
+             "paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
+             "Its test cells are run once a model plans.",
 }
 
 Agg = dict[tuple[str, str], dict]

@@ -296,11 +296,11 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
                           executor="plan", action_sampler="learned_goal"),
     "Drawer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
                           executor="plan", action_sampler="learned_goal"),
-    # Hammer (tracking hand, own scripted grasp): Drawer's settings, chosen on validation
-    # cases 1000-1019: 3 of 20 with the goal proposal or the state-only one, 0 of 20 with
-    # uniform actions or with the appendix's n_iter 500 and replanning every 3 steps
-    # (docs/MODELS.md, "Hammer")
-    "Hammer": EnvDefaults(n_iter=10000, n_replan=25, duration=(3, 3), step_cost=1.0,
+    # Hammer (tracking hand, own scripted grasp): Drawer's settings at three times the
+    # budget, chosen on validation cases 1000-1039: n_iter 30000 solved 9 of 40 with the goal
+    # proposal against 3 of 40 at 10000, and 0 of 40 with uniform actions; the appendix's
+    # n_iter 500 with replanning every 3 steps 0 of 20 (docs/MODELS.md, "Hammer")
+    "Hammer": EnvDefaults(n_iter=30000, n_replan=25, duration=(3, 3), step_cost=1.0,
                           executor="plan", action_sampler="learned_goal"),
     "Cable": EnvDefaults(n_iter=5000, n_replan=25),
     "CableParam": EnvDefaults(n_iter=5000, n_replan=25),

@@ -4,6 +4,8 @@ cases that a reference controller solves and a straight line does not, and small
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from env_checks import (
@@ -225,3 +227,61 @@ def test_small_datasets(tmp_path):
     assert c.states.shape == (2, 26, 40) and c.context_params is None
     envs.collect("Cable", tmp_path / "c2", episodes=2, progress=False)
     np.testing.assert_array_equal(c.obs, envs.load_dataset(tmp_path / "c2").obs)
+
+
+def test_data_lead_in_starts_episodes_between_configurations():
+    """``CableDataPolicyCfg``: a lead-in starts recorded episodes on the retrace
+    controller's way from the drawn configuration towards another one; without it
+    (``lead_in_max`` 0) they start at a configuration, drawn from the same random stream as
+    before the setting existed."""
+    import dataclasses
+
+    from envs.cable import CableCfg, CableDataPolicyCfg
+
+    def firsts(max_, share, n=4):
+        cfg = dataclasses.replace(CableCfg(), data_policy=CableDataPolicyCfg(max_, share))
+        env = envs.make("Cable", cfg=cfg)
+        try:
+            u = env.unwrapped
+            rng = np.random.default_rng(5)
+            eps = [u.collect_episode(rng, 2) for _ in range(n)]
+            settled = []
+            for name in u.configurations():
+                u.predefined(name)
+                settled.append(u.state())
+            return eps, np.stack(settled), u
+        finally:
+            env.close()
+
+    plain, settled, u = firsts(0, 1.0)
+    same, _, _ = firsts(0, 0.0)
+    for (o1, a1, s1), (o2, a2, s2) in zip(plain, same):  # the share is not read at 0
+        np.testing.assert_array_equal(s1, s2)
+        np.testing.assert_array_equal(a1, a2)
+    led, _, _ = firsts(30, 1.0)
+
+    def off_config(eps):  # the first state's distance to the nearest configuration
+        return np.array([u.state_distances(settled, s[0][None]).min() for _, _, s in eps])
+
+    assert (off_config(plain) < 1e-6).all()
+    assert (off_config(led) > 0.01).sum() >= 3  # 1 cm; a lead-in of 0 steps may be drawn
+    for obs, _, states in led:
+        assert obs.shape == (3, 64, 64, 3) and states.shape == (3, 40)
+
+
+def test_lead_in_makes_another_dataset():
+    """A dataset recorded before the lead-in existed (its env_cfg has no data_policy) is
+    another dataset than one with it, and the same as one with the lead-in off; a model's
+    dynamics check ignores the data policy (envs.base.settings_differ)."""
+    import dataclasses
+
+    from envs.base import settings_differ
+    from envs.cable import CableCfg, CableDataPolicyCfg
+
+    now = json.loads(json.dumps(dataclasses.asdict(CableCfg())))
+    old = {k: v for k, v in now.items() if k != "data_policy"}
+    assert settings_differ(old, now) == ["data_policy.lead_in_max"]
+    off = json.loads(json.dumps(dataclasses.asdict(dataclasses.replace(
+        CableCfg(), data_policy=CableDataPolicyCfg(lead_in_max=0)))))
+    assert settings_differ(old, off) == []
+    assert settings_differ(old, now, ignore=("data_policy",)) == []

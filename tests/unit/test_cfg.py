@@ -9,10 +9,10 @@ def test_table3_defaults():
     assert (cfg.r_neigh_scale, cfg.r_discard_scale) == (1.5, 0.5)
     # Drawer, Button and Hammer replan every 25 steps, not A.1.2's 50 (Hammer's: 3), with
     # their held expansions and the plan executor (chosen on validation cases;
-    # docs/PLANNER.md); Button's and Hammer's n_iter 10000
+    # docs/PLANNER.md); Button's n_iter 10000, Hammer's 30000 (validation cases)
     expect = {"BlockS": (10000, 50), "Drawer": (10000, 25), "Button": (10000, 25),
               # BlockAsym: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
-              "Reach": (7500, 25), "Hammer": (10000, 25), "BlockAsym": (10000, 25),
+              "Reach": (7500, 25), "Hammer": (30000, 25), "BlockAsym": (10000, 25),
               "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
               "Cable": (5000, 25), "CableParam": (5000, 25)}
     assert set(PLANNER_DEFAULTS) == set(expect)
