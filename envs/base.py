@@ -17,7 +17,10 @@ import numpy as np
 LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0, "data_policy.start_share": 0.0,
                                        "data_policy.lead_in_max": 0}
 """Values that settings added later had before they existed, by dotted name (a nested
-config's field as ``"data_policy.start_share"``): records from before the setting lack it."""
+config's field as ``"data_policy.start_share"``): records from before the setting lack it.
+One namespace for every environment (``data_policy.start_share`` is Metaworld's,
+``data_policy.lead_in_max`` the cable tasks'): a new field must not take another
+environment's name."""
 
 
 def settings_differ(recorded: dict, now: dict, ignore: tuple[str, ...] = (),

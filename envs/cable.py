@@ -119,8 +119,9 @@ class CableDataPolicyCfg:
 
     lead_in_max: int = 30
     """Most lead-in steps (the retrace controller needs 14-34 steps between two
-    configurations on the validation cases). 0: every episode starts at a configuration
-    (the datasets from before this setting)."""
+    configurations on Cable's validation cases; CableParam takes the same, not measured
+    there). 0: every episode starts at a configuration (the datasets from before this
+    setting)."""
     lead_in_share: float = 0.5
     """Share of episodes that take the lead-in; read only where ``lead_in_max`` > 0."""
 
@@ -916,7 +917,8 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                         context: np.ndarray | None = None, hold: tuple[int, int] = (1, 6)
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One data episode: from a predefined configuration of the layout drawn uniformly
-        (after the unrecorded lead-in towards another one, ``CableDataPolicyCfg``),
+        (a ``CableDataPolicyCfg.lead_in_share`` of them after an unrecorded lead-in towards
+        another one),
         uniform random actions, each held for a uniform number of steps in ``hold`` (as the
         block datasets). obs (T+1, S, S, 3) uint8, actions (T, 2) float32, states (T+1,
         len(state_names)) float32; everything random comes from ``rng``."""
@@ -929,11 +931,12 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         # no draws without a lead-in: the random stream of the datasets from before it
         if p.lead_in_max > 0 and rng.random() < p.lead_in_share:
             others = [n for n in names if n != first]
-            target = self.laid_nodes(others[int(rng.integers(len(others)))], context)
-            path, k, stall = self.retrace_path(self.nodes(), target), 0, 0
-            for _ in range(int(rng.integers(0, p.lead_in_max + 1))):
-                _, k, stall = self._follow_path(path, k, stall)
-            self._obs = self.render_image()
+            if others:  # a layout of one usable configuration has nowhere to lead to
+                target = self.laid_nodes(others[int(rng.integers(len(others)))], context)
+                path, k, stall = self.retrace_path(self.nodes(), target), 0, 0
+                for _ in range(int(rng.integers(0, p.lead_in_max + 1))):
+                    _, k, stall = self._follow_path(path, k, stall)
+                self._obs = self.render_image()
         S = self.cfg.image_size
         obs = np.empty((horizon + 1, S, S, 3), np.uint8)
         actions = np.empty((horizon, 2), np.float32)

@@ -60,17 +60,19 @@ SHORTFALLS: dict[str, str] = {
     "Hammer": "far below the other tasks. Its model of the tracking hand (with an own "
               "scripted grasp: docs/ENVIRONMENTS.md, \"Hammer's grasp\") is the best "
               "Metaworld model (one-step error 0.33 d_avg, latent against state 0.92), but "
-              "the plans rarely make the grasp: the hand hovers over the handle and the "
-              "hammer stays where it was (the episodes figure shows one). Uniform actions "
-              "solve less than the goal proposal; three times the budget doubled the "
-              "proposal's validation successes, 6 of 20 against 3 of 20, and left uniform "
-              "at 0 (docs/MODELS.md, \"Hammer\"). The baselines are not run.",
+              "the plans rarely make the grasp: the hand comes down by the handle and rises "
+              "again without it (the episodes figure shows one). The goal proposal is what "
+              "plans at all: uniform actions solve none at the same budget, 11 points below; "
+              "three times the budget (n_iter 30000, chosen on validation cases: 9 of 40 "
+              "against 3 of 40) raised the test cells from 7 +- 3 to 11 +- 4 %. The data has "
+              "few grasps from the start box (docs/MODELS.md, \"Hammer\"). Its baselines have "
+              "only begun.",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
              "approximate; ten times the heads' budget, a CPC horizon of 3, 5000 encoder "
              "iterations (quick: 1500) and a dataset that covers the way between the "
              "configurations (98 % of the reference paths' states within the success "
-             "tolerance, 67 % before) do not help: the ensemble's one-step error along those "
-             "paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
+             "tolerance, 67 % before) do not help: the ensemble's one-step error along the "
+             "first three of those paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
              "Its test cells are run once a model plans.",
 }
 

@@ -232,8 +232,8 @@ def test_small_datasets(tmp_path):
 def test_data_lead_in_starts_episodes_between_configurations():
     """``CableDataPolicyCfg``: a lead-in starts recorded episodes on the retrace
     controller's way from the drawn configuration towards another one; without it
-    (``lead_in_max`` 0) they start at a configuration, drawn from the same random stream as
-    before the setting existed."""
+    (``lead_in_max`` 0) they start at a configuration and the share is not drawn (the
+    random stream of the datasets from before the setting)."""
     import dataclasses
 
     from envs.cable import CableCfg, CableDataPolicyCfg

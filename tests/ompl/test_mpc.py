@@ -92,7 +92,7 @@ def test_for_env_defaults():
     cfg = MPCCfg.for_env("Reach")
     assert (cfg.n_replan, cfg.n_max, cfg.planner.n_iter) == (25, None, 7500)
     cfg = MPCCfg.for_env("Hammer")  # held expansions, the plan executor, the goal proposal
-    assert (cfg.n_replan, cfg.planner.n_iter, cfg.executor) == (25, 10000, "plan")
+    assert (cfg.n_replan, cfg.planner.n_iter, cfg.executor) == (25, 30000, "plan")
     assert cfg.planner.action_sampler == "learned_goal" and cfg.planner.max_duration == 3
 
 
