@@ -65,8 +65,9 @@ SHORTFALLS: dict[str, str] = {
               "plans at all: uniform actions solve none at the same budget, 11 points below; "
               "three times the budget (n_iter 30000, chosen on validation cases: 9 of 40 "
               "against 3 of 40) raised the test cells from 7 +- 3 to 11 +- 4 %. The data has "
-              "few grasps from the start box (docs/MODELS.md, \"Hammer\"). Its baselines have "
-              "only begun.",
+              "few grasps from the start box (docs/MODELS.md, \"Hammer\"). Of its baselines "
+              "seed 0's CPC-GCBC (3 %), visual GCBC (0 %) and 50 CEM cases (0 of 50) are run, "
+              "below ELAST's 9 % on that seed.",
     "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
              "approximate; ten times the heads' budget, a CPC horizon of 3, 5000 encoder "
              "iterations (quick: 1500) and a dataset that covers the way between the "
