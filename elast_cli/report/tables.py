@@ -73,8 +73,8 @@ SHORTFALLS: dict[str, str] = {
              "iterations (quick: 1500) and a dataset that covers the way between the "
              "configurations (98 % of the reference paths' states within the success "
              "tolerance, 67 % before) do not help: the ensemble's one-step error along the "
-             "first three of those paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld and cable tasks\"). "
-             "Its test cells are run once a model plans.",
+             "first three of those paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld "
+             "and cable tasks\"). Its test cells are run once a model plans.",
 }
 
 Agg = dict[tuple[str, str], dict]

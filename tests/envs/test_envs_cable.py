@@ -258,6 +258,7 @@ def test_data_lead_in_starts_episodes_between_configurations():
     for (o1, a1, s1), (o2, a2, s2) in zip(plain, same):  # the share is not read at 0
         np.testing.assert_array_equal(s1, s2)
         np.testing.assert_array_equal(a1, a2)
+        np.testing.assert_array_equal(o1, o2)
     led, _, _ = firsts(30, 1.0)
 
     def off_config(eps):  # the first state's distance to the nearest configuration
