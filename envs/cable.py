@@ -208,6 +208,14 @@ class CableCfg:
     """Observation height and width in pixels."""
     msaa_samples: int = 4
     """Multisampling of the offscreen buffer: without it the 2.3 px cable is aliased."""
+    draw_radius: float = 0.009
+    """Radius the cable is drawn with (m); its contacts keep ``cable_radius``. Wider than
+    that, a segment's move of a centimetre changes more pixels; at most ``end_radius``, so
+    the end's disc stays in view over the cable."""
+    draw_gradient: bool = False
+    """Draw the cable's segments in a colour ramp from the anchor (orange) to the driven end
+    (green) rather than in one colour, so the image tells which part of the cable lies where
+    (where it crosses itself, too)."""
     max_tries: int = 200
     """Draws per test case (or layout) before ``sample_task`` (``sample_context``) gives up."""
     data_policy: CableDataPolicyCfg = CableDataPolicyCfg()
@@ -444,10 +452,34 @@ def build_model(mujoco: Any, cfg: CableCfg, posts: np.ndarray) -> Any:
         eq = spec.add_equality(name=f"plane_{k}", type=mujoco.mjtEq.mjEQ_TENDON,
                                name1=f"plane_{k}")
         eq.data[:5] = 0.0  # polycoef: keep the length it has at qpos0
+    if cfg.draw_radius != cfg.cable_radius or cfg.draw_gradient:
+        _add_drawn_cable(mujoco, spec, first, cfg, names)
     model = spec.compile()
     model.stat.extent = 4 * cfg.half_size  # the far points would set the camera clip planes
     model.stat.center[:] = 0.0
     return model
+
+
+_RAMP = (np.array([0.95, 0.6, 0.1]), np.array([0.1, 0.7, 0.25]))
+"""Colours of the drawn cable's ramp: at the anchor, at the driven end."""
+
+
+def _add_drawn_cable(mujoco: Any, spec: Any, first: Any, cfg: CableCfg,
+                     names: list[str]) -> None:
+    """Draw the cable with geoms of its own (``draw_radius``, ``draw_gradient``): one capsule
+    per segment where the contact capsule lies, massless and without contacts; the contact
+    capsules are made invisible. ``names`` runs from the driven end to the anchor."""
+    n = len(names)
+    for k, name in enumerate(names):
+        g = first.body_geomadr[first.body(name).id]
+        spec.body(name).geoms[0].rgba = [0.0, 0.0, 0.0, 0.0]
+        t = (n - 1 - k) / (n - 1)  # 0 at the anchor, 1 at the driven end
+        rgb = _RAMP[0] + t * (_RAMP[1] - _RAMP[0]) if cfg.draw_gradient else \
+            np.array([0.95, 0.6, 0.1])
+        spec.body(name).add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[cfg.draw_radius, first.geom_size[g, 1], 0],
+            pos=first.geom_pos[g], quat=first.geom_quat[g], rgba=[*rgb, 1.0], group=1,
+            contype=0, conaffinity=0, density=0.0, mass=0.0)
 
 
 class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
