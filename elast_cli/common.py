@@ -107,6 +107,47 @@ def unit_interval(text: str) -> float:
     return v
 
 
+ENV_SET_HELP = ("FIELD=VALUE: an environment setting other than the default (repeatable; "
+                "e.g. draw_gradient=true for Cable): data collected so, and models trained "
+                "on it, plan only in an environment made with the same settings")
+
+
+def env_settings(items) -> dict:
+    """``--env-set FIELD=VALUE`` items as environment keyword arguments (a VALUE that reads
+    as JSON, such as 0.012 or true, is that value; else the text)."""
+    out: dict = {}
+    for item in items or ():
+        key, eq, raw = str(item).partition("=")
+        if not eq or not key:
+            raise CommandError(f"--env-set takes FIELD=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(raw)
+        except ValueError:
+            out[key] = raw
+    return out
+
+
+def make_env(env_id: str, items=()):
+    """``envs.make`` with ``--env-set`` items; a setting the environment does not have is a
+    CommandError naming the ones it has."""
+    import envs
+    kwargs = env_settings(items)
+    try:
+        return envs.make(env_id, **kwargs)
+    except TypeError:
+        if not kwargs:
+            raise
+        env = envs.make(env_id)
+        try:
+            cfg = getattr(env.unwrapped, "cfg", None)
+        finally:
+            env.close()
+        names = sorted(f.name for f in dataclasses.fields(cfg)) if cfg is not None else []
+        bad = [k for k in kwargs if k not in names] or list(kwargs)
+        raise CommandError(f"--env-set {', '.join(bad)}: {short_name(env_id)} has no such "
+                           f"setting; its settings: {', '.join(names)}") from None
+
+
 def check_out_dir(path: str | Path, flag: str) -> Path:
     """A directory to write into: refused if it is an existing file or cannot be made
     (checked before any work, so nothing finished is lost at the end)."""

@@ -14,13 +14,16 @@ import time
 from pathlib import Path
 
 from elast_cli.common import (
+    ENV_SET_HELP,
     CommandError,
     UsageError,
     check_out_dir,
     check_out_file,
     check_trained_dynamics,
     count,
+    env_settings,
     load_model,
+    make_env,
     non_negative,
     resolve_env,
     setup_logging,
@@ -34,8 +37,10 @@ def cmd_collect(args) -> None:
     import envs
     env_id = resolve_env(args.env)
     check_out_dir(args.out, "--out")
+    make_env(env_id, args.env_set).close()  # an unknown setting: say so before any file
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
-                     progress=not args.quiet, overwrite=args.overwrite)
+                     progress=not args.quiet, overwrite=args.overwrite,
+                     env_settings=env_settings(args.env_set))
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
 
 
@@ -195,12 +200,12 @@ def cmd_diagnose(args) -> None:
     if args.json:
         check_out_file(args.json, "--json")
     model = load_model(env_id, args.model)
-    env = envs.make(env_id)
+    env = make_env(env_id, args.env_set)
     try:
         check_trained_dynamics(args.model, env, env_id)
         with tempfile.TemporaryDirectory() as tmp:
             envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
-                         progress=not args.quiet)
+                         progress=not args.quiet, env_settings=env_settings(args.env_set))
             ds = envs.load_dataset(tmp, env_id)
         t0 = time.perf_counter()
         r = diagnose(model, ds, env, tau_t=args.tau_t, seed=args.seed)
@@ -244,6 +249,8 @@ def _add_training_parsers(sub) -> None:
     c.add_argument("--seed", type=non_negative, default=0)
     c.add_argument("--overwrite", action="store_true")
     c.add_argument("--quiet", action="store_true")
+    c.add_argument("--env-set", action="append", default=None, metavar="FIELD=VALUE",
+                   help=ENV_SET_HELP)
     c.set_defaults(func=cmd_collect)
 
     t = sub.add_parser("train", help="train encoder, ensemble, density and policy")
@@ -313,6 +320,8 @@ def _add_data_tool_parsers(sub) -> None:
     d.add_argument("env")
     d.add_argument("--model", default=None)
     d.add_argument("--json", default=None)
+    d.add_argument("--env-set", action="append", default=None, metavar="FIELD=VALUE",
+                   help=ENV_SET_HELP)
     d.add_argument("--seed", type=non_negative, default=0)
     d.add_argument("--episodes", type=count, default=300)
     d.add_argument("--tau-t", type=int, choices=[1, 2, 3, 5], default=2)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from elast_cli.common import (
+    ENV_SET_HELP,
     CommandError,
     UsageError,
     bundle_sha,
@@ -25,6 +26,7 @@ from elast_cli.common import (
     count,
     default_model_path,
     load_model,
+    make_env,
     non_negative,
     non_negative_float,
     resolve_env,
@@ -100,12 +102,15 @@ class PlanSettings:
     cem_horizon: int | None = None
     cem_candidates: int | None = None
     cem_elite: int | None = None
+    env_set: tuple[str, ...] = ()
+    """``--env-set FIELD=VALUE`` items: environment settings other than the defaults."""
 
     @classmethod
     def from_args(cls, args, **changes) -> PlanSettings:
         """The settings of a parsed command line (an attribute it lacks keeps its default;
         ``changes`` replace fields, e.g. the planner of a multi-planner command)."""
         given = {f.name: getattr(args, f.name, f.default) for f in dataclasses.fields(cls)}
+        given["env_set"] = tuple(given["env_set"] or ())
         return cls(**(given | changes))
 
     def argv(self) -> list[str]:
@@ -114,7 +119,9 @@ class PlanSettings:
         out = [self.env]
         for f in dataclasses.fields(self)[1:]:
             value = getattr(self, f.name)
-            if value != f.default or f.name == "planner":
+            if f.name == "env_set":
+                out += [x for item in value for x in ("--env-set", item)]
+            elif value != f.default or f.name == "planner":
                 out += ["--" + f.name.replace("_", "-"), _flag_text(value)]
         return out
 
@@ -422,13 +429,12 @@ def final_distance(u, state: np.ndarray, goal: np.ndarray) -> float:
 
 # --- elast plan -------------------------------------------------------------------
 def cmd_plan(args) -> None:
-    import envs
     s = PlanSettings.from_args(args)
     out = check_out_dir(args.out, "--out")
     run = build_planning(s, keep_observations=True)
     env_id, planner = run.env_id, run.planner
     case_seed = s.seed if args.case is None else s.seed * 100_000 + args.case
-    env = envs.make(env_id)
+    env = make_env(env_id, s.env_set)
     try:
         check_trained_dynamics(s.model, env, env_id)
         out.mkdir(parents=True, exist_ok=True)
@@ -569,10 +575,9 @@ def evaluate(run: Planning, cases: int, first_case: int = 0, progress: bool = Tr
     interruption raises EvaluationInterrupted with the finished cases."""
     from tqdm.auto import tqdm
 
-    import envs
     s, cfg, env_id, planner = run.settings, run.cfg, run.env_id, run.planner
     model, controller, seed, difficulty = run.model, run.controller, s.seed, run.difficulty
-    env = envs.make(env_id)
+    env = make_env(env_id, s.env_set)
     try:
         check_trained_dynamics(run.model_path, env, env_id)  # before the case log
         step_limit = cfg.step_limit(env)  # n_max, or where None the env's own limit
@@ -678,6 +683,8 @@ def _case_log_settings(run: Planning, cases: int, first_case: int) -> dict:
                 "time_limit": s.time_limit, "feedback": s.feedback,
                 "shortcut": s.shortcut,
                 "overrides": planner_overrides(s), "cem": cem_overrides(s)}
+    if s.env_set:  # absent otherwise, so the case logs from before the flag resume
+        settings["env_set"] = list(s.env_set)
     if s.action_sampler not in (None, "uniform"):
         # the proposal can be retrained beside an unchanged model
         settings["proposal_sha256"] = bundle_sha(model_path / "proposal")
@@ -689,10 +696,9 @@ def replay_cases(settings, cases: list[int], keep_observations: bool = False) ->
     command line; episodes are deterministic under their seeds): [(task, EpisodeResult)],
     for pictures of stored results. The caller sets the process up for planning
     (``single_thread``)."""
-    import envs
     s = settings if isinstance(settings, PlanSettings) else PlanSettings.from_args(settings)
     run = build_planning(s, keep_observations=keep_observations)
-    env = envs.make(run.env_id)
+    env = make_env(run.env_id, s.env_set)
     try:
         out = []
         for i in cases:
@@ -731,7 +737,6 @@ def cmd_evaluate(args) -> None:
 
 # --- elast benchmark --------------------------------------------------------------
 def cmd_benchmark(args) -> None:
-    import envs
     from elast_cli.ompl_bench import run_benchmark
     for flag in ("feedback", "shortcut", "executor", "n_replan"):
         if getattr(args, flag, None) is not None:
@@ -752,7 +757,7 @@ def cmd_benchmark(args) -> None:
                          "evaluate or elast report")
     s = PlanSettings.from_args(args, planner=planners[0])
     run = build_planning(s)  # the model, with every planner's settings checked
-    env = envs.make(env_id)
+    env = make_env(env_id, s.env_set)
     try:
         check_trained_dynamics(s.model, env, env_id)
         u = env.unwrapped
@@ -788,6 +793,8 @@ def add_settings_flags(p) -> None:
     p.add_argument("env")
     p.add_argument("--model", default=None, help="bundle directory (default: shipped)")
     p.add_argument("--difficulty", default=None, help="easy|medium|hard (env default)")
+    p.add_argument("--env-set", action="append", default=None, metavar="FIELD=VALUE",
+                   help=ENV_SET_HELP)
     p.add_argument("--seed", type=non_negative, default=0)
     p.add_argument("--n-iter", type=count, default=None,
                    help="planner iterations (default: appendix Table 3)")

@@ -334,7 +334,7 @@ def _plan_meta(env: Any, env_id: str, cfg: CollectCfg, seed: int) -> dict[str, A
 def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = None,
             seed: int = 0, progress: bool = True, *, horizon: int | None = None,
             per_context: int | None = None, shard_size: int | None = None,
-            overwrite: bool = False) -> CollectResult:
+            overwrite: bool = False, env_settings: dict | None = None) -> CollectResult:
     """Collect (or resume collecting) a random-policy dataset into ``out_dir``.
 
     Defaults follow appendix Tables 4/5 (``DEFAULT_COLLECT``): 1000 x 25 steps for BlockS
@@ -343,6 +343,8 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
     Cable; 450 contexts x 40 x 20 for CableParam.
     An existing directory with the same settings is resumed (verified shards are kept);
     different settings are refused unless ``overwrite``, which deletes the dataset's files.
+    ``env_settings`` are environment keyword arguments other than the defaults (a variant's
+    settings, recorded in the dataset's ``env_cfg`` like every other).
     """
     from envs import resolve_env_id  # late: envs/__init__ imports this module
 
@@ -356,7 +358,7 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
         raise ValueError(f"episodes, horizon and shard_size must be positive: {cfg}")
     out = Path(out_dir)
     t0 = time.perf_counter()
-    env = gym.make(env_id, disable_env_checker=True).unwrapped
+    env = gym.make(env_id, disable_env_checker=True, **(env_settings or {})).unwrapped
     try:
         if env.is_parameterised and not cfg.per_context:
             raise ValueError(f"{env_id} is parameterised: per_context must be set")

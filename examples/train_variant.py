@@ -3,6 +3,8 @@ before it goes into ``training.config.QUICK_OVERRIDES`` (docs/MODELS.md):
 
     python examples/train_variant.py Cable --data data/Cable --out models/Cable_k3 \\
         --set encoder.k=3 [--set encoder.iterations=3000] [--profile quick] [--threads 1]
+    python examples/train_variant.py Cable --data data/Cable --out models/Cable_roll5 \
+        --set ensemble.rollout_steps=5 --reuse-representation models/Cable   # heads only
 
 Each --set is SUBCONFIG.FIELD=VALUE (a number, true/false, or text) applied over the
 profile with the environment's own overrides; the bundle records the whole config.
@@ -40,6 +42,9 @@ def main() -> None:
     ap.add_argument("--profile", default="quick", choices=["quick", "paper"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--reuse-representation", metavar="BUNDLE",
+                    help="keep BUNDLE's encoder (same dataset and encoder settings) and train "
+                         "the heads only")
     args = ap.parse_args()
     env_id = envs.resolve_env_id(args.task)
     data = as_training_data(envs.load_dataset(args.data, env_id))
@@ -48,7 +53,8 @@ def main() -> None:
     for sub, field, value in args.sets:
         over.setdefault(sub, {})[field] = value
     cfg = apply_overrides(cfg, over)
-    r = train(data, args.out, cfg, threads=args.threads)
+    r = train(data, args.out, cfg, threads=args.threads,
+              reuse_representation=args.reuse_representation)
     print(json.dumps({"out": args.out, "overrides": over,
                       "stage_seconds": {k: round(v) for k, v in r.stage_seconds.items()}}))
 

@@ -53,6 +53,11 @@ class EnsembleCfg:
     batch_size: int = 64
     iterations: int = 20000
     lr: float = 1e-3
+    #: steps each training sample is rolled out open loop, every member from its own
+    #: predictions, the loss averaged over the steps (1: the one-step loss of A.1.1). Longer
+    #: rollouts train the members against the drift a plan's chained predictions build up,
+    #: at about this many times the stage's cost.
+    rollout_steps: int = 1
 
 
 @dataclass(frozen=True)

@@ -322,11 +322,39 @@ def _transitions(run: _Run, z_all: np.ndarray, ctx: _ContextVectors | None) -> _
 def _train_ensemble(run: _Run, tr: _Transitions) -> FitResult:
     """The dynamics ensemble, each member on its own bootstrap batches."""
     ens, ncfg = run.m["ensemble"], run.cfg.ensemble
+    if ncfg.rollout_steps > 1:
+        return _train_ensemble_rollouts(run, tr)
     inp_all = torch.cat([tr.z, tr.a] if tr.c is None else [tr.z, tr.a, tr.c], 1)
 
     def step(it):
         idx = torch.randint(0, len(tr.z), (ncfg.n_members, ncfg.batch_size))
         return ens.loss(inp_all[idx], tr.z_next[idx])
+    return run.fit_stage("ensemble", ens, step, ncfg.iterations, ncfg.lr)
+
+
+def _train_ensemble_rollouts(run: _Run, tr: _Transitions) -> FitResult:
+    """The dynamics ensemble on open-loop rollouts of ``rollout_steps`` recorded actions
+    from a recorded latent, each member from its own predictions and on its own bootstrap
+    samples; the loss is the squared error against the recorded latents, averaged over the
+    steps. A sample's steps lie in one episode (``tr`` holds T transitions per episode)."""
+    ens, ncfg = run.m["ensemble"], run.cfg.ensemble
+    H, n_eps = ncfg.rollout_steps, run.data.n_episodes
+    T = len(tr.z) // n_eps
+    if H > T:
+        raise ValueError(f"ensemble.rollout_steps {H} is longer than the dataset's episodes "
+                         f"({T} steps)")
+
+    def step(it):
+        shape = (ncfg.n_members, ncfg.batch_size)
+        idx = torch.randint(0, n_eps, shape) * T + torch.randint(0, T - H + 1, shape)
+        c = tr.c_at(idx)
+        z_hat, err = tr.z[idx], 0.0
+        for h in range(H):
+            inp = [z_hat, tr.a[idx + h]] if c is None else [z_hat, tr.a[idx + h], c]
+            z_hat = ens(torch.cat(inp, -1))
+            err = err + (z_hat - tr.z_next[idx + h]).pow(2).sum(-1).mean()
+        err = err / H
+        return err, {"mse": err.item()}
     return run.fit_stage("ensemble", ens, step, ncfg.iterations, ncfg.lr)
 
 

@@ -286,3 +286,43 @@ def test_lead_in_makes_another_dataset():
         CableCfg(), data_policy=CableDataPolicyCfg(lead_in_max=0)))))
     assert settings_differ(old, off) == []
     assert settings_differ(old, now, ignore=("data_policy",)) == []
+
+
+def test_drawn_cable_changes_the_image_not_the_physics():
+    """``draw_radius`` and ``draw_gradient`` draw the cable wider and in a colour ramp from
+    the anchor to the driven end; the same actions move it exactly as before, and a record
+    from before the settings existed counts as drawn the old way (thin, one colour)."""
+    import dataclasses
+
+    from envs.base import settings_differ
+    from envs.cable import CableCfg
+
+    thin = dataclasses.replace(CableCfg(), draw_radius=0.009, draw_gradient=False)
+    wide = dataclasses.replace(CableCfg(), draw_radius=0.012, draw_gradient=True)
+    out = {}
+    for name, cfg in (("thin", thin), ("wide", wide)):
+        env = envs.make("Cable", cfg=cfg)
+        try:
+            u = env.unwrapped
+            env.reset(options={"config": u.configurations()[0]})
+            rng = np.random.default_rng(3)
+            for _ in range(5):
+                obs, *_ = env.step(rng.uniform(-1, 1, 2))
+            out[name] = (obs, u.state(), u)
+        finally:
+            env.close()
+    np.testing.assert_array_equal(out["thin"][1], out["wide"][1])
+    (thin_obs, state, u), wide_obs = out["thin"], out["wide"][0]
+    cable = lambda im: (np.abs(im.astype(int) - CABLE_RGB).sum(-1) < 60) | (  # noqa: E731
+        im[..., 1].astype(int) - im[..., 2] > 80)  # orange to green, not table or posts
+    assert cable(wide_obs).sum() > 1.2 * cable(thin_obs).sum()
+    centres = state[:40].reshape(20, 2)
+    row, col = _pixel(centres, u.cfg.half_size, u.cfg.image_size)
+    near_anchor, near_end = wide_obs[row[1], col[1]].astype(int), wide_obs[row[-2], col[-2]]
+    assert near_anchor[0] - near_anchor[1] > 60  # orange: more red than green
+    assert int(near_end[1]) - int(near_end[0]) > 60  # green
+    old = {k: v for k, v in json.loads(json.dumps(dataclasses.asdict(thin))).items()
+           if not k.startswith("draw_")}
+    assert settings_differ(old, json.loads(json.dumps(dataclasses.asdict(thin)))) == []
+    assert settings_differ(old, json.loads(json.dumps(dataclasses.asdict(wide)))) == [
+        "draw_gradient", "draw_radius"]

@@ -571,3 +571,48 @@ def test_repository_paths_import_without_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert Path(out.stdout.strip()) == SHIPPED_MODELS_DIR
+
+
+def _open_loop_error(bundle, data, steps: int) -> float:
+    """Mean latent error of ``steps``-step open-loop predictions of the recorded actions
+    from every episode's start, against the recorded frames' latents."""
+    model = load_bundle(bundle)
+    z = np.stack([model.encode(ep) for ep in data.obs])  # (N, T+1, D)
+    zz = z[:, 0]
+    for h in range(steps):
+        zz = model.predict(zz, data.actions[:, h]).mean(0)
+    return float(np.linalg.norm(zz - z[:, steps], axis=1).mean())
+
+
+@pytest.mark.slow
+def test_ensemble_rollout_steps_lower_the_open_loop_error(tmp_path, tiny_bundle, dot_data):
+    """``ensemble.rollout_steps``: the members learn from their own chained predictions,
+    which lowers the open-loop error of a 4-step rollout against one-step training on the
+    same encoder and budget (measured 0.77 against 0.95)."""
+    import dataclasses
+
+    from training.config import EnsembleCfg
+    errs = {}
+    for H in (1, 4):
+        cfg = dataclasses.replace(profile("tiny"),
+                                  ensemble=EnsembleCfg(iterations=200, rollout_steps=H))
+        train(dot_data, tmp_path / f"h{H}", cfg, progress=False, reuse_representation=tiny_bundle)
+        errs[H] = _open_loop_error(tmp_path / f"h{H}", dot_data, 4)
+    assert errs[4] < 0.95 * errs[1], errs
+
+
+def test_ensemble_rollout_steps(tmp_path, tiny_bundle, dot_data, tiny_ctx_bundle, dot_ctx_data):
+    """A rollout longer than the episodes is refused with what to change; on context data
+    the rollouts train and the bundle records their length."""
+    import dataclasses
+
+    from training.config import EnsembleCfg
+    long = dataclasses.replace(profile("tiny"), ensemble=EnsembleCfg(rollout_steps=9))
+    with pytest.raises(ValueError, match="rollout_steps 9 is longer than the dataset's"):
+        train(dot_data, tmp_path / "long", long, progress=False, reuse_representation=tiny_bundle)
+    ctx = dataclasses.replace(profile("tiny", use_context=True),
+                              ensemble=EnsembleCfg(iterations=20, rollout_steps=8))
+    train(dot_ctx_data, tmp_path / "ctx", ctx, progress=False,
+          reuse_representation=tiny_ctx_bundle)
+    conf = json.loads((tmp_path / "ctx" / "config.json").read_text())
+    assert conf["train_cfg"]["ensemble"]["rollout_steps"] == 8

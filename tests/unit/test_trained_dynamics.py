@@ -67,3 +67,34 @@ def test_nested_settings_compare_field_by_field_with_dotted_legacy_values():
     assert setting_value(old, "data_policy.start_share") == 0.0
     assert setting_value(share, "data_policy.start_share") == 0.4
     assert setting_value(old, "track_substeps") == 40
+
+
+def test_env_set_makes_a_variant_and_refuses_what_does_not_match(tmp_path, env):
+    """``--env-set FIELD=VALUE`` (``elast_cli.common.make_env``): values read as JSON, an
+    unknown setting names the ones there are, a variant's data records its settings, and a
+    model of the default settings is refused in the variant (and the other way round)."""
+    from elast_cli.common import env_settings, make_env
+    from elast_cli.planning import PlanSettings
+    assert env_settings(["image_size=32", "draw_gradient=true", "tag=x"]) == {
+        "image_size": 32, "draw_gradient": True, "tag": "x"}
+    with pytest.raises(CommandError, match="FIELD=VALUE"):
+        env_settings(["image_size"])
+    with pytest.raises(CommandError, match="no such setting.*image_size"):
+        make_env("elast/BlockS-v0", ["nosuch=1"])
+    r = envs.collect("BlockS", tmp_path / "d", episodes=2, horizon=3, progress=False,
+                     env_settings={"image_size": 32})
+    meta = json.loads((tmp_path / "d" / "meta.json").read_text())
+    assert meta["env_cfg"]["image_size"] == 32 and r.episodes == 2
+    assert envs.load_dataset(tmp_path / "d", "BlockS").obs.shape[-3:] == (32, 32, 3)
+    write_fp(tmp_path / "variant", meta["env_cfg"])
+    small = make_env("elast/BlockS-v0", ["image_size=32"])
+    try:
+        assert small.unwrapped.cfg.image_size == 32
+        check_trained_dynamics(tmp_path / "variant", small, "elast/BlockS-v0")
+    finally:
+        small.close()
+    with pytest.raises(CommandError, match="image_size=32"):
+        check_trained_dynamics(tmp_path / "variant", env, "elast/BlockS-v0")
+    argv = PlanSettings("BlockS", env_set=("image_size=32",)).argv()
+    assert argv[-2:] == ["--env-set", "image_size=32"]
+    assert "--env-set" not in PlanSettings("BlockS").argv()
