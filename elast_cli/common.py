@@ -112,40 +112,73 @@ ENV_SET_HELP = ("FIELD=VALUE: an environment setting other than the default (rep
                 "on it, plan only in an environment made with the same settings")
 
 
-def env_settings(items) -> dict:
-    """``--env-set FIELD=VALUE`` items as environment keyword arguments (a VALUE that reads
-    as JSON, such as 0.012 or true, is that value; else the text)."""
+def _env_value(env_id: str, key: str, raw: str, default):
+    """A ``--env-set`` VALUE as the type of the setting's default (true/false for a flag;
+    a number; None where the default is None and VALUE is "none"), or a CommandError."""
+    name = short_name(env_id)
+    text = raw.strip()
+    if isinstance(default, bool):
+        if text.lower() in ("true", "1", "yes", "on"):
+            return True
+        if text.lower() in ("false", "0", "no", "off"):
+            return False
+        raise CommandError(f"--env-set {key}={raw}: {name}'s {key} is true or false")
+    if text.lower() in ("none", "null"):
+        return None
+    try:
+        if isinstance(default, int):
+            return int(text)
+        if isinstance(default, float) or default is None:
+            return float(text)
+    except ValueError:
+        kind = "an integer" if isinstance(default, int) else "a number"
+        raise CommandError(f"--env-set {key}={raw}: {name}'s {key} is {kind} "
+                           f"(default {default!r})") from None
+    if isinstance(default, str):
+        return text
+    raise CommandError(f"--env-set {key}: {name}'s {key} ({type(default).__name__}) is not "
+                       "a setting --env-set can change; change it in Python "
+                       f"(envs.make({name!r}, {key}=...))")
+
+
+def env_settings(env_id: str, items) -> dict:
+    """``--env-set FIELD=VALUE`` items as environment keyword arguments, each VALUE read as
+    the type of the field's default; a field the environment's config lacks, or a VALUE
+    that does not read as its type, is a CommandError that says what there is."""
+    if not items:
+        return {}
+    import envs
+    env = envs.make(env_id)
+    try:
+        cfg = getattr(env.unwrapped, "cfg", None)
+    finally:
+        env.close()
+    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)} \
+        if dataclasses.is_dataclass(cfg) else {}
     out: dict = {}
-    for item in items or ():
+    for item in items:
         key, eq, raw = str(item).partition("=")
         if not eq or not key:
             raise CommandError(f"--env-set takes FIELD=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(raw)
-        except ValueError:
-            out[key] = raw
+        if key not in fields:
+            raise CommandError(f"--env-set {key}: {short_name(env_id)} has no such setting; "
+                               f"its settings: {', '.join(sorted(fields))}")
+        out[key] = _env_value(env_id, key, raw, fields[key])
     return out
 
 
 def make_env(env_id: str, items=()):
-    """``envs.make`` with ``--env-set`` items; a setting the environment does not have is a
-    CommandError naming the ones it has."""
+    """``envs.make`` with ``--env-set`` items (``env_settings``); a value the environment
+    refuses is a CommandError."""
     import envs
-    kwargs = env_settings(items)
+    kwargs = env_settings(env_id, items)
     try:
         return envs.make(env_id, **kwargs)
-    except TypeError:
+    except (TypeError, ValueError) as e:
         if not kwargs:
             raise
-        env = envs.make(env_id)
-        try:
-            cfg = getattr(env.unwrapped, "cfg", None)
-        finally:
-            env.close()
-        names = sorted(f.name for f in dataclasses.fields(cfg)) if cfg is not None else []
-        bad = [k for k in kwargs if k not in names] or list(kwargs)
-        raise CommandError(f"--env-set {', '.join(bad)}: {short_name(env_id)} has no such "
-                           f"setting; its settings: {', '.join(names)}") from None
+        raise CommandError(f"--env-set {' '.join(items)}: {short_name(env_id)} refused "
+                           f"these settings: {e}") from None
 
 
 def check_out_dir(path: str | Path, flag: str) -> Path:
@@ -256,10 +289,13 @@ def check_trained_dynamics(model: str | Path | None, env, env_id: str) -> None:
         was = ", ".join(f"{k}={setting_value(trained, k)!r}" for k in diff)
         has = ", ".join(f"{k}={setting_value(now, k)!r}" for k in diff)
         name = short_name(env_id)
+        flags = " ".join(f"--env-set {k}={setting_value(trained, k)}" for k in diff
+                         if "." not in k)
+        hint = f", or plan in its environment ({flags})" if flags else ""
         raise CommandError(f"{path} was trained on data collected with {was}; this "
                            f"environment has {has}: collect and train again for these settings "
                            f"(elast collect {name} --out DIR, then elast train {name} --data DIR "
-                           "--out MODEL)")
+                           f"--out MODEL){hint}")
 
 
 def bundle_sha(path: str | Path) -> str | None:

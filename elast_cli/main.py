@@ -40,7 +40,7 @@ def cmd_collect(args) -> None:
     make_env(env_id, args.env_set).close()  # an unknown setting: say so before any file
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
                      progress=not args.quiet, overwrite=args.overwrite,
-                     env_settings=env_settings(args.env_set))
+                     env_settings=env_settings(env_id, args.env_set))
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
 
 
@@ -205,7 +205,7 @@ def cmd_diagnose(args) -> None:
         check_trained_dynamics(args.model, env, env_id)
         with tempfile.TemporaryDirectory() as tmp:
             envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
-                         progress=not args.quiet, env_settings=env_settings(args.env_set))
+                         progress=not args.quiet, env_settings=env_settings(env_id, args.env_set))
             ds = envs.load_dataset(tmp, env_id)
         t0 = time.perf_counter()
         r = diagnose(model, ds, env, tau_t=args.tau_t, seed=args.seed)

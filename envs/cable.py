@@ -208,10 +208,10 @@ class CableCfg:
     """Observation height and width in pixels."""
     msaa_samples: int = 4
     """Multisampling of the offscreen buffer: without it the 2.3 px cable is aliased."""
-    draw_radius: float = 0.009
-    """Radius the cable is drawn with (m); its contacts keep ``cable_radius``. Wider than
-    that, a segment's move of a centimetre changes more pixels; at most ``end_radius``, so
-    the end's disc stays in view over the cable."""
+    draw_radius: float | None = None
+    """Radius the cable is drawn with (m; None: ``cable_radius``); its contacts keep
+    ``cable_radius``. Wider, a segment's move of a centimetre changes more pixels; keep it
+    at most ``end_radius``, so that the end's disc stays in view over the cable."""
     draw_gradient: bool = False
     """Draw the cable's segments in a colour ramp from the anchor (orange) to the driven end
     (green) rather than in one colour, so the image tells which part of the cable lies where
@@ -452,7 +452,10 @@ def build_model(mujoco: Any, cfg: CableCfg, posts: np.ndarray) -> Any:
         eq = spec.add_equality(name=f"plane_{k}", type=mujoco.mjtEq.mjEQ_TENDON,
                                name1=f"plane_{k}")
         eq.data[:5] = 0.0  # polycoef: keep the length it has at qpos0
-    if cfg.draw_radius != cfg.cable_radius or cfg.draw_gradient:
+    if cfg.draw_radius is not None and not cfg.draw_radius > 0:
+        raise ValueError(f"draw_radius must be positive (or None: cable_radius), got "
+                         f"{cfg.draw_radius!r}")
+    if cfg.draw_radius not in (None, cfg.cable_radius) or cfg.draw_gradient:
         _add_drawn_cable(mujoco, spec, first, cfg, names)
     model = spec.compile()
     model.stat.extent = 4 * cfg.half_size  # the far points would set the camera clip planes
@@ -476,8 +479,9 @@ def _add_drawn_cable(mujoco: Any, spec: Any, first: Any, cfg: CableCfg,
         t = (n - 1 - k) / (n - 1)  # 0 at the anchor, 1 at the driven end
         rgb = _RAMP[0] + t * (_RAMP[1] - _RAMP[0]) if cfg.draw_gradient else \
             np.array([0.95, 0.6, 0.1])
+        radius = cfg.cable_radius if cfg.draw_radius is None else cfg.draw_radius
         spec.body(name).add_geom(
-            type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[cfg.draw_radius, first.geom_size[g, 1], 0],
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[radius, first.geom_size[g, 1], 0],
             pos=first.geom_pos[g], quat=first.geom_quat[g], rgba=[*rgb, 1.0], group=1,
             contype=0, conaffinity=0, density=0.0, mass=0.0)
 

@@ -26,7 +26,7 @@ import numpy as np
 import elast_ompl
 import envs
 import training
-from elast_cli.common import make_env
+from elast_cli.common import check_trained_dynamics, make_env
 from elast_ompl import ElastCfg
 
 VARIANTS = {"5000": {"n_iter": 5000}, "20000": {"n_iter": 20000}, "50000": {"n_iter": 50000},
@@ -46,9 +46,11 @@ def main() -> None:
     args = ap.parse_args()
     model = training.load_bundle(args.model)
     d = model.calibration.d_avg
-    env = make_env(envs.resolve_env_id("Cable"), args.env_set)
+    env_id = envs.resolve_env_id("Cable")
+    env = make_env(env_id, args.env_set)
     u = env.unwrapped
     try:
+        check_trained_dynamics(args.model, env, env_id)
         for case in range(args.first_case, args.first_case + args.cases):
             task = u.sample_task(np.random.default_rng(case), None)
             ref = u.rollout(task, "retrace")

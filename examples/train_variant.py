@@ -3,7 +3,7 @@ before it goes into ``training.config.QUICK_OVERRIDES`` (docs/MODELS.md):
 
     python examples/train_variant.py Cable --data data/Cable --out models/Cable_k3 \\
         --set encoder.k=3 [--set encoder.iterations=3000] [--profile quick] [--threads 1]
-    python examples/train_variant.py Cable --data data/Cable --out models/Cable_roll5 \
+    python examples/train_variant.py Cable --data data/Cable --out models/Cable_roll5 \\
         --set ensemble.rollout_steps=5 --reuse-representation models/Cable   # heads only
 
 Each --set is SUBCONFIG.FIELD=VALUE (a number, true/false, or text) applied over the

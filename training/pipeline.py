@@ -322,6 +322,8 @@ def _transitions(run: _Run, z_all: np.ndarray, ctx: _ContextVectors | None) -> _
 def _train_ensemble(run: _Run, tr: _Transitions) -> FitResult:
     """The dynamics ensemble, each member on its own bootstrap batches."""
     ens, ncfg = run.m["ensemble"], run.cfg.ensemble
+    if ncfg.rollout_steps < 1:
+        raise ValueError(f"ensemble.rollout_steps must be at least 1, got {ncfg.rollout_steps}")
     if ncfg.rollout_steps > 1:
         return _train_ensemble_rollouts(run, tr)
     inp_all = torch.cat([tr.z, tr.a] if tr.c is None else [tr.z, tr.a, tr.c], 1)
@@ -338,8 +340,7 @@ def _train_ensemble_rollouts(run: _Run, tr: _Transitions) -> FitResult:
     samples; the loss is the squared error against the recorded latents, averaged over the
     steps. A sample's steps lie in one episode (``tr`` holds T transitions per episode)."""
     ens, ncfg = run.m["ensemble"], run.cfg.ensemble
-    H, n_eps = ncfg.rollout_steps, run.data.n_episodes
-    T = len(tr.z) // n_eps
+    H, n_eps, T = ncfg.rollout_steps, run.data.n_episodes, run.data.horizon
     if H > T:
         raise ValueError(f"ensemble.rollout_steps {H} is longer than the dataset's episodes "
                          f"({T} steps)")

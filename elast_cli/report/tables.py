@@ -50,7 +50,10 @@ SHORTFALLS: dict[str, str] = {
               "box every plan begins in (1.7 % of the states); the second, with 40 % of its "
               "episodes recorded from the start (`start_share`), covers it (6.7 %) but its "
               "latent still ranks states poorly (Spearman 0.24 against the state distance, "
-              "one-step error 0.50 d_avg; docs/MODELS.md, \"Button: the start box\").",
+              "one-step error 0.50 d_avg; docs/MODELS.md, \"Button: the start box\"). Of "
+              "its baselines on seed 0, CPC-CEM, collocation and CPC-GCBC solve none, visual "
+              "GCBC 10 % and OMPL RRT 5 of the first 25 cases (a chunk of 25 took about 28 "
+              "minutes here), below ELAST's 26 % on that seed.",
     "Drawer": "45 +- 4 % over three seeds with held expansions, a step cost, the goal "
               "proposal and the plan executor (its defaults, set on validation cases: 14 of "
               "20, against 0 of 20 with the paper's settings); its failures run out of Table "
@@ -68,13 +71,20 @@ SHORTFALLS: dict[str, str] = {
               "few grasps from the start box (docs/MODELS.md, \"Hammer\"). Of its baselines "
               "seed 0's CPC-GCBC (3 %), visual GCBC (0 %) and 50 CEM cases (0 of 50) are run, "
               "below ELAST's 9 % on that seed.",
-    "Cable": "its seed-0 model does not plan yet: 1 of 20 validation cases, every plan "
-             "approximate; ten times the heads' budget, a CPC horizon of 3, 5000 encoder "
-             "iterations (quick: 1500) and a dataset that covers the way between the "
-             "configurations (98 % of the reference paths' states within the success "
-             "tolerance, 67 % before) do not help: the ensemble's one-step error along the "
-             "first three of those paths is 0.5-0.7 d_avg (docs/MODELS.md, \"The Metaworld "
-             "and cable tasks\"). Its test cells are run once a model plans.",
+    "Cable": "8 +- 1 % over three seeds (7, 9, 7): the plans do not reach the goal from "
+             "more than a few steps away. A query started on the reference path 2-4 steps "
+             "before the goal reaches it, from 16 steps none does at any budget (n_iter 5000 "
+             "to 50000), and the ensemble's predictions, chained along such a path, drift "
+             "5-7 d_avg from the frames' latents; so the episodes end with the end near the "
+             "goal's and the cable round the wrong side of a post (the episodes figure "
+             "shows one). Nine planner settings, dynamics trained on their own rollouts and "
+             "a wider, coloured drawing of the cable were tried on validation cases and "
+             "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\").",
+    "CableParam": "not trained yet: its default dataset (18000 episodes, with the "
+                  "lead-in the Cable data has) takes about an hour to collect on one core "
+                  "here and was not finished; `elast report --tasks CableParam --methods "
+                  "elast` collects it (resuming the shards on disk), trains the three seeds "
+                  "and runs the cells.",
 }
 
 Agg = dict[tuple[str, str], dict]

@@ -297,7 +297,7 @@ def test_drawn_cable_changes_the_image_not_the_physics():
     from envs.base import settings_differ
     from envs.cable import CableCfg
 
-    thin = dataclasses.replace(CableCfg(), draw_radius=0.009, draw_gradient=False)
+    thin = dataclasses.replace(CableCfg(), draw_radius=None, draw_gradient=False)
     wide = dataclasses.replace(CableCfg(), draw_radius=0.012, draw_gradient=True)
     out = {}
     for name, cfg in (("thin", thin), ("wide", wide)):
@@ -311,7 +311,9 @@ def test_drawn_cable_changes_the_image_not_the_physics():
             out[name] = (obs, u.state(), u)
         finally:
             env.close()
-    np.testing.assert_array_equal(out["thin"][1], out["wide"][1])
+    # the drawn capsules add no mass; MuJoCo may pick another (equivalent) principal frame
+    # for a segment's symmetric inertia, which moves the state by rounding only
+    np.testing.assert_allclose(out["thin"][1], out["wide"][1], rtol=0, atol=1e-9)
     (thin_obs, state, u), wide_obs = out["thin"], out["wide"][0]
     cable = lambda im: (np.abs(im.astype(int) - CABLE_RGB).sum(-1) < 60) | (  # noqa: E731
         im[..., 1].astype(int) - im[..., 2] > 80)  # orange to green, not table or posts

@@ -75,12 +75,15 @@ def test_env_set_makes_a_variant_and_refuses_what_does_not_match(tmp_path, env):
     model of the default settings is refused in the variant (and the other way round)."""
     from elast_cli.common import env_settings, make_env
     from elast_cli.planning import PlanSettings
-    assert env_settings(["image_size=32", "draw_gradient=true", "tag=x"]) == {
-        "image_size": 32, "draw_gradient": True, "tag": "x"}
+    b = "elast/BlockS-v0"
+    assert env_settings(b, ["image_size=32", "max_steps=none"]) == {
+        "image_size": 32, "max_steps": None}
     with pytest.raises(CommandError, match="FIELD=VALUE"):
-        env_settings(["image_size"])
+        env_settings(b, ["image_size"])
     with pytest.raises(CommandError, match="no such setting.*image_size"):
-        make_env("elast/BlockS-v0", ["nosuch=1"])
+        make_env(b, ["nosuch=1"])
+    with pytest.raises(CommandError, match="image_size is an integer"):
+        env_settings(b, ["image_size=32.5"])
     r = envs.collect("BlockS", tmp_path / "d", episodes=2, horizon=3, progress=False,
                      env_settings={"image_size": 32})
     meta = json.loads((tmp_path / "d" / "meta.json").read_text())
@@ -95,6 +98,14 @@ def test_env_set_makes_a_variant_and_refuses_what_does_not_match(tmp_path, env):
         small.close()
     with pytest.raises(CommandError, match="image_size=32"):
         check_trained_dynamics(tmp_path / "variant", env, "elast/BlockS-v0")
-    argv = PlanSettings("BlockS", env_set=("image_size=32",)).argv()
-    assert argv[-2:] == ["--env-set", "image_size=32"]
+    s = PlanSettings("BlockS", n_iter=50, env_set=("image_size=32", "max_steps=9"))
+    argv = s.argv()
+    assert argv[-4:] == ["--env-set", "image_size=32", "--env-set", "max_steps=9"]
     assert "--env-set" not in PlanSettings("BlockS").argv()
+    import argparse
+
+    from elast_cli.planning import add_settings_flags
+    p = argparse.ArgumentParser()
+    add_settings_flags(p)
+    p.add_argument("--planner", default="elast")
+    assert PlanSettings.from_args(p.parse_args(argv)) == s  # the flags round-trip
