@@ -81,10 +81,10 @@ SHORTFALLS: dict[str, str] = {
              "a wider, coloured drawing of the cable were tried on validation cases and "
              "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\").",
     "CableParam": "not trained yet: its default dataset (18000 episodes, with the "
-                  "lead-in the Cable data has) takes about an hour to collect on one core "
-                  "here and was not finished; `elast report --tasks CableParam --methods "
-                  "elast` collects it (resuming the shards on disk), trains the three seeds "
-                  "and runs the cells.",
+                  "lead-in the Cable data has) took 6261 s to collect here beside three "
+                  "other jobs, and its training comes next; `elast report --tasks "
+                  "CableParam --methods elast` collects it (resuming the shards on disk), "
+                  "trains the three seeds and runs the cells.",
 }
 
 Agg = dict[tuple[str, str], dict]
