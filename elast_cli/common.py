@@ -167,11 +167,11 @@ def env_settings(env_id: str, items) -> dict:
     return out
 
 
-def make_env(env_id: str, items=()):
-    """``envs.make`` with ``--env-set`` items (``env_settings``); a value the environment
-    refuses is a CommandError."""
+def make_env(env_id: str, items=(), settings: dict | None = None):
+    """``envs.make`` with ``--env-set`` items (``env_settings``, or ``settings``, what it
+    gave for them); a value the environment refuses is a CommandError."""
     import envs
-    kwargs = env_settings(env_id, items)
+    kwargs = env_settings(env_id, items) if settings is None else settings
     try:
         return envs.make(env_id, **kwargs)
     except (TypeError, ValueError) as e:

@@ -37,10 +37,11 @@ def cmd_collect(args) -> None:
     import envs
     env_id = resolve_env(args.env)
     check_out_dir(args.out, "--out")
-    make_env(env_id, args.env_set).close()  # an unknown setting: say so before any file
+    settings = env_settings(env_id, args.env_set)
+    make_env(env_id, args.env_set, settings).close()  # a refused value: before any file
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
                      progress=not args.quiet, overwrite=args.overwrite,
-                     env_settings=env_settings(env_id, args.env_set))
+                     env_settings=settings)
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
 
 
@@ -200,12 +201,13 @@ def cmd_diagnose(args) -> None:
     if args.json:
         check_out_file(args.json, "--json")
     model = load_model(env_id, args.model)
-    env = make_env(env_id, args.env_set)
+    settings = env_settings(env_id, args.env_set)
+    env = make_env(env_id, args.env_set, settings)
     try:
         check_trained_dynamics(args.model, env, env_id)
         with tempfile.TemporaryDirectory() as tmp:
             envs.collect(env_id, tmp, episodes=args.episodes, seed=10_000 + args.seed,
-                         progress=not args.quiet, env_settings=env_settings(env_id, args.env_set))
+                         progress=not args.quiet, env_settings=settings)
             ds = envs.load_dataset(tmp, env_id)
         t0 = time.perf_counter()
         r = diagnose(model, ds, env, tau_t=args.tau_t, seed=args.seed)

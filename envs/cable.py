@@ -464,7 +464,8 @@ def build_model(mujoco: Any, cfg: CableCfg, posts: np.ndarray) -> Any:
 
 
 _RAMP = (np.array([0.95, 0.6, 0.1]), np.array([0.1, 0.7, 0.25]))
-"""Colours of the drawn cable's ramp: at the anchor, at the driven end."""
+"""Colours of the drawn cable's ramp: at the anchor (the cable's one colour without
+``draw_gradient``, as ``_model_xml`` draws it), at the driven end."""
 
 
 def _add_drawn_cable(mujoco: Any, spec: Any, first: Any, cfg: CableCfg,
@@ -473,13 +474,12 @@ def _add_drawn_cable(mujoco: Any, spec: Any, first: Any, cfg: CableCfg,
     per segment where the contact capsule lies, massless and without contacts; the contact
     capsules are made invisible. ``names`` runs from the driven end to the anchor."""
     n = len(names)
+    radius = cfg.cable_radius if cfg.draw_radius is None else cfg.draw_radius
     for k, name in enumerate(names):
         g = first.body_geomadr[first.body(name).id]
         spec.body(name).geoms[0].rgba = [0.0, 0.0, 0.0, 0.0]
-        t = (n - 1 - k) / (n - 1)  # 0 at the anchor, 1 at the driven end
-        rgb = _RAMP[0] + t * (_RAMP[1] - _RAMP[0]) if cfg.draw_gradient else \
-            np.array([0.95, 0.6, 0.1])
-        radius = cfg.cable_radius if cfg.draw_radius is None else cfg.draw_radius
+        t = (n - 1 - k) / (n - 1) if cfg.draw_gradient else 0.0  # 0 anchor, 1 driven end
+        rgb = _RAMP[0] + t * (_RAMP[1] - _RAMP[0])
         spec.body(name).add_geom(
             type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[radius, first.geom_size[g, 1], 0],
             pos=first.geom_pos[g], quat=first.geom_quat[g], rgba=[*rgb, 1.0], group=1,

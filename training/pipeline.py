@@ -140,6 +140,7 @@ def train(data: TrainingData, out_dir: str | Path, cfg: TrainCfg, *, progress: b
     if (out / "config.json").exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a trained bundle; pass --overwrite to "
                               "replace it")
+    _check_rollout_steps(cfg.ensemble.rollout_steps, data.horizon)  # before any work
     with torch_threads(threads):
         run = _start_run(data, out / ".work", cfg, progress, overwrite, reuse_representation)
         ctx = _train_context_ae(run)
@@ -322,8 +323,6 @@ def _transitions(run: _Run, z_all: np.ndarray, ctx: _ContextVectors | None) -> _
 def _train_ensemble(run: _Run, tr: _Transitions) -> FitResult:
     """The dynamics ensemble, each member on its own bootstrap batches."""
     ens, ncfg = run.m["ensemble"], run.cfg.ensemble
-    if ncfg.rollout_steps < 1:
-        raise ValueError(f"ensemble.rollout_steps must be at least 1, got {ncfg.rollout_steps}")
     if ncfg.rollout_steps > 1:
         return _train_ensemble_rollouts(run, tr)
     inp_all = torch.cat([tr.z, tr.a] if tr.c is None else [tr.z, tr.a, tr.c], 1)
@@ -341,9 +340,6 @@ def _train_ensemble_rollouts(run: _Run, tr: _Transitions) -> FitResult:
     steps. A sample's steps lie in one episode (``tr`` holds T transitions per episode)."""
     ens, ncfg = run.m["ensemble"], run.cfg.ensemble
     H, n_eps, T = ncfg.rollout_steps, run.data.n_episodes, run.data.horizon
-    if H > T:
-        raise ValueError(f"ensemble.rollout_steps {H} is longer than the dataset's episodes "
-                         f"({T} steps)")
 
     def step(it):
         shape = (ncfg.n_members, ncfg.batch_size)
@@ -357,6 +353,15 @@ def _train_ensemble_rollouts(run: _Run, tr: _Transitions) -> FitResult:
         err = err / H
         return err, {"mse": err.item()}
     return run.fit_stage("ensemble", ens, step, ncfg.iterations, ncfg.lr)
+
+
+def _check_rollout_steps(H: int, horizon: int) -> None:
+    """``ensemble.rollout_steps`` is at least 1 and fits in the dataset's episodes."""
+    if H < 1:
+        raise ValueError(f"ensemble.rollout_steps must be at least 1, got {H}")
+    if H > horizon:
+        raise ValueError(f"ensemble.rollout_steps {H} is longer than the dataset's episodes "
+                         f"({horizon} steps)")
 
 
 def _train_density(run: _Run, tr: _Transitions) -> FitResult:
