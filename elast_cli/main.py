@@ -41,7 +41,7 @@ def cmd_collect(args) -> None:
     make_env(env_id, args.env_set, settings).close()  # a refused value: before any file
     r = envs.collect(env_id, args.out, episodes=args.episodes, seed=args.seed,
                      progress=not args.quiet, overwrite=args.overwrite,
-                     env_settings=settings)
+                     env_settings=settings, workers=args.workers)
     print(f"{env_id}: {r.episodes} episodes in {args.out} ({r.seconds:.1f} s)")
 
 
@@ -250,6 +250,9 @@ def _add_training_parsers(sub) -> None:
                    help="trajectories (default: appendix Table 4/5 size)")
     c.add_argument("--seed", type=non_negative, default=0)
     c.add_argument("--overwrite", action="store_true")
+    c.add_argument("--workers", type=count, default=1,
+                   help="processes collecting shards at once, one core each (the same "
+                        "dataset, byte for byte, as one process)")
     c.add_argument("--quiet", action="store_true")
     c.add_argument("--env-set", action="append", default=None, metavar="FIELD=VALUE",
                    help=ENV_SET_HELP)

@@ -25,6 +25,7 @@ from elast_cli.common import (
     check_trained_dynamics,
     count,
     default_model_path,
+    env_settings,
     load_model,
     make_env,
     non_negative,
@@ -684,7 +685,9 @@ def _case_log_settings(run: Planning, cases: int, first_case: int) -> dict:
                 "shortcut": s.shortcut,
                 "overrides": planner_overrides(s), "cem": cem_overrides(s)}
     if s.env_set:  # absent otherwise, so the case logs from before the flag resume
-        settings["env_set"] = list(s.env_set)
+        # the settings as the environment takes them: the same ones given in another order,
+        # or spelt otherwise ("32" and "32.0" for a float), resume the same log
+        settings["env_set"] = dict(sorted(env_settings(run.env_id, s.env_set).items()))
     if s.action_sampler not in (None, "uniform"):
         # the proposal can be retrained beside an unchanged model
         settings["proposal_sha256"] = bundle_sha(model_path / "proposal")

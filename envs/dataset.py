@@ -334,7 +334,8 @@ def _plan_meta(env: Any, env_id: str, cfg: CollectCfg, seed: int) -> dict[str, A
 def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = None,
             seed: int = 0, progress: bool = True, *, horizon: int | None = None,
             per_context: int | None = None, shard_size: int | None = None,
-            overwrite: bool = False, env_settings: dict | None = None) -> CollectResult:
+            overwrite: bool = False, env_settings: dict | None = None,
+            workers: int = 1) -> CollectResult:
     """Collect (or resume collecting) a random-policy dataset into ``out_dir``.
 
     Defaults follow appendix Tables 4/5 (``DEFAULT_COLLECT``): 1000 x 25 steps for BlockS
@@ -345,6 +346,9 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
     different settings are refused unless ``overwrite``, which deletes the dataset's files.
     ``env_settings`` are environment keyword arguments other than the defaults (a variant's
     settings, recorded in the dataset's ``env_cfg`` like every other).
+    ``workers`` > 1 collects that many shards at once, each in a process of its own (its
+    own environment); a shard's bytes depend only on its index, so the dataset is the same
+    bytes as one worker's, and an interrupted run keeps every shard finished.
     """
     from envs import resolve_env_id  # late: envs/__init__ imports this module
 
@@ -356,6 +360,8 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
     cfg = dataclasses.replace(cfg, **changes)
     if cfg.episodes < 1 or cfg.horizon < 1 or cfg.shard_size < 1:
         raise ValueError(f"episodes, horizon and shard_size must be positive: {cfg}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     out = Path(out_dir)
     t0 = time.perf_counter()
     env = gym.make(env_id, disable_env_checker=True, **(env_settings or {})).unwrapped
@@ -371,24 +377,34 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
         written = 0
         skipped_eps = sum(meta_s["episodes"] for meta_s in meta["shards"] if meta_s["file"]
                           in done)
+        todo = [k for k in range(n_shards) if f"shard_{k:05d}.npz" not in done]
+
+        def shard_episodes(k: int) -> range:
+            return range(k * cfg.shard_size, min((k + 1) * cfg.shard_size, cfg.episodes))
+
+        def store(k: int, data: bytes) -> None:
+            nonlocal written
+            name = f"shard_{k:05d}.npz"
+            _atomic_write(out / name, data)
+            meta["shards"] = sorted(
+                [s for s in meta["shards"] if s["file"] != name]
+                + [{"file": name, "episodes": len(shard_episodes(k)), "sha256": _sha256(data)}],
+                key=lambda s: s["file"])
+            _write_meta(out, meta)
+            written += 1
+            logger.debug("wrote %s (%d episodes)", out / name, len(shard_episodes(k)))
+            _after_shard(out, k)
+
         with tqdm(total=cfg.episodes, initial=skipped_eps, disable=not progress,
                   desc=f"collect {env_id}", unit="ep") as bar:
-            for k in range(n_shards):
-                name = f"shard_{k:05d}.npz"
-                if name in done:
-                    continue
-                eps = range(k * cfg.shard_size, min((k + 1) * cfg.shard_size, cfg.episodes))
-                rng = np.random.default_rng([seed, 0, k])
-                data = _npz_bytes(collect_shard(env, rng, eps, cfg, contexts, bar))
-                _atomic_write(out / name, data)
-                meta["shards"] = sorted(
-                    [s for s in meta["shards"] if s["file"] != name]
-                    + [{"file": name, "episodes": len(eps), "sha256": _sha256(data)}],
-                    key=lambda s: s["file"])
-                _write_meta(out, meta)
-                written += 1
-                logger.debug("wrote %s (%d episodes)", out / name, len(eps))
-                _after_shard(out, k)
+            if workers > 1 and len(todo) > 1:
+                _collect_in_workers(env_id, env_settings or {}, cfg, seed, contexts, todo,
+                                    shard_episodes, min(workers, len(todo)), store, bar)
+            else:
+                for k in todo:
+                    rng = np.random.default_rng([seed, 0, k])
+                    store(k, _npz_bytes(collect_shard(env, rng, shard_episodes(k), cfg,
+                                                      contexts, bar)))
         meta["complete"] = True
         _write_meta(out, meta)
     finally:
@@ -401,6 +417,57 @@ def collect(env_name: str, out_dir: str | os.PathLike, episodes: int | None = No
     logger.info("collected %s: %d episodes in %d shards (%d written, %d kept) in %.1f s",
                 out, cfg.episodes, n_shards, written, n_shards - written, result.seconds)
     return result
+
+
+# --- collection in worker processes ------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_start(env_id: str, env_settings: dict, cfg: CollectCfg, seed: int,
+                  contexts: np.ndarray | None) -> None:
+    import envs  # noqa: F401  (registers the environments in a fresh process)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _WORKER.update(env=gym.make(env_id, disable_env_checker=True, **env_settings).unwrapped,
+                   cfg=cfg, seed=seed, contexts=contexts)
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+
+def _worker_shard(k: int, episodes: range) -> tuple[int, bytes]:
+    w = _WORKER
+    rng = np.random.default_rng([w["seed"], 0, k])
+    return k, _npz_bytes(collect_shard(w["env"], rng, episodes, w["cfg"], w["contexts"],
+                                       _NoBar()))
+
+
+def _collect_in_workers(env_id, env_settings, cfg, seed, contexts, todo, shard_episodes,
+                        workers, store, bar) -> None:
+    """Collect the shards ``todo`` in ``workers`` spawned processes, storing each as it comes
+    back (in whatever order); on an error or an interrupt the pending shards are cancelled
+    and those already stored stay."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")  # no simulator or GL state inherited from this process
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_start,
+                               initargs=(env_id, env_settings, cfg, seed, contexts))
+    try:
+        queue = list(todo)
+        running = set()
+        while queue or running:
+            while queue and len(running) < 2 * workers:  # a few ahead, not the whole run
+                k = queue.pop(0)
+                running.add(pool.submit(_worker_shard, k, shard_episodes(k)))
+            finished, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in finished:
+                k, data = f.result()  # a worker's error is raised here
+                store(k, data)
+                bar.update(len(shard_episodes(k)))
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _prepare_dir(out: Path, plan: dict[str, Any],

@@ -115,6 +115,34 @@ def test_interrupted_parameterised_collection_resumes_bitwise(tmp_path, monkeypa
     assert _files(out) == _files(param_dir)
 
 
+def test_workers_collect_the_same_bytes_and_keep_finished_shards(tmp_path, monkeypatch,
+                                                                  blocks_dir, param_dir):
+    """``workers`` > 1: shards from spawned processes are the bytes one process writes (the
+    parameterised contexts too); an interrupt keeps the shards stored and a rerun with
+    another worker count completes the same dataset."""
+    out = tmp_path / "w"
+    r = envs.collect("BlockS", out, seed=3, progress=False, workers=2, **SMALL)
+    assert r.shards_written == 3 and _files(out) == _files(blocks_dir)
+    kw = {"episodes": 12, "horizon": 5, "per_context": 4, "shard_size": 5, "progress": False}
+    envs.collect("BlockParam", tmp_path / "wp", workers=3, **kw)
+    assert _files(tmp_path / "wp") == _files(param_dir)
+
+    def crash(path, index):
+        raise KeyboardInterrupt("simulated interruption after the first stored shard")
+
+    monkeypatch.setattr(ds, "_after_shard", crash)
+    with pytest.raises(KeyboardInterrupt):
+        envs.collect("BlockS", tmp_path / "wi", seed=3, progress=False, workers=2, **SMALL)
+    kept = [f.name for f in (tmp_path / "wi").glob("shard_*.npz")]
+    assert len(kept) == 1 and not list((tmp_path / "wi").glob("*.tmp"))
+    monkeypatch.setattr(ds, "_after_shard", lambda path, index: None)
+    r = envs.collect("BlockS", tmp_path / "wi", seed=3, progress=False, workers=1, **SMALL)
+    assert (r.shards_skipped, r.shards_written) == (1, 2)
+    assert _files(tmp_path / "wi") == _files(blocks_dir)
+    with pytest.raises(ValueError, match="workers must be a positive integer"):
+        envs.collect("BlockS", tmp_path / "bad", seed=3, progress=False, workers=0, **SMALL)
+
+
 def test_corrupted_shard_is_refused_then_recollected(tmp_path, blocks_dir):
     out = tmp_path / "corrupt"
     out.mkdir()

@@ -109,3 +109,24 @@ def test_env_set_makes_a_variant_and_refuses_what_does_not_match(tmp_path, env):
     add_settings_flags(p)
     p.add_argument("--planner", default="elast")
     assert PlanSettings.from_args(p.parse_args(argv)) == s  # the flags round-trip
+
+
+def test_case_log_keys_env_settings_by_value_not_spelling(tmp_path):
+    """An evaluation's case log records ``--env-set`` as the settings the environment takes:
+    the same settings in another order or spelling resume it, other values do not."""
+    from types import SimpleNamespace
+
+    from elast_cli.planning import PlanSettings, _case_log_settings
+
+    def logged(*items):
+        s = PlanSettings("BlockS", n_iter=50, env_set=items)
+        run = SimpleNamespace(settings=s, planner="elast", model_path=tmp_path,
+                              env_id="elast/BlockS-v0", difficulty="medium")
+        return _case_log_settings(run, 5, 0)
+
+    a = logged("image_size=32", "max_steps=9")
+    assert a["env_set"] == {"image_size": 32, "max_steps": 9}
+    assert logged("max_steps=9", "image_size=32") == a
+    assert logged("max_steps=9", "image_size=32", "max_steps=10") != a  # the last one holds
+    assert logged("max_steps=10", "image_size=32", "max_steps=9") == a
+    assert "env_set" not in logged()
