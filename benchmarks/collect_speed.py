@@ -2,13 +2,15 @@
 costs measured in the same run (so the figures compare on a shared machine).
 
     .venv/bin/python benchmarks/collect_speed.py [--env BlockS|Button|...|all] [--episodes N]
-                                                 [--keep DIR]
+                                                 [--keep DIR] [--workers W]
 
 Prints the env step time, the render times (numpy raster, pybullet tiny renderer; for the
 Metaworld and cable tasks the MuJoCo renderer, and the step there includes one render), the
 reset time and the collection time of the appendix size (or ``--episodes``); ``--env all``
 runs every env of ``DEFAULT_COLLECT`` (Cable and CableParam included). The measured figures,
-with the load they were taken under, are in docs/ENVIRONMENTS.md.
+with the load they were taken under, are in docs/ENVIRONMENTS.md. ``--workers W`` (W > 1)
+collects the same dataset again with ``envs.collect(..., workers=W)`` and prints that time as
+a ratio to the one-process collection of the same run, and whether the bytes are the same.
 """
 
 from __future__ import annotations
@@ -39,15 +41,21 @@ def main() -> None:
     parser.add_argument("--env", default="BlockS")
     parser.add_argument("--episodes", type=int, default=None, help="default: appendix size")
     parser.add_argument("--keep", type=Path, default=None, help="collect here and keep it")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="also collect with this many processes and compare")
     args = parser.parse_args()
     names = list(envs.dataset.DEFAULT_COLLECT) if args.env == "all" else [args.env]
     for name in names:
         print(f"== {envs.resolve_env_id(name)}")
         _bench(name, args.episodes, args.keep / envs.short_name(name) if args.keep and
-               len(names) > 1 else args.keep)
+               len(names) > 1 else args.keep, args.workers)
 
 
-def _bench(name: str, episodes: int | None, keep: Path | None) -> None:
+def _shard_bytes(path: Path) -> dict[str, bytes]:
+    return {f.name: f.read_bytes() for f in sorted(path.glob("shard_*.npz"))}
+
+
+def _bench(name: str, episodes: int | None, keep: Path | None, workers: int = 1) -> None:
     env = envs.make(name)
     u = env.unwrapped
     rng = np.random.default_rng(0)
@@ -79,6 +87,12 @@ def _bench(name: str, episodes: int | None, keep: Path | None) -> None:
         t = time.perf_counter()
         result = envs.collect(name, out, episodes=episodes, overwrite=True, progress=False)
         seconds = time.perf_counter() - t
+        if workers > 1:
+            t = time.perf_counter()
+            envs.collect(name, Path(tmp) / "workers", episodes=episodes, progress=False,
+                         workers=workers)
+            w_seconds = time.perf_counter() - t
+            same = _shard_bytes(out) == _shard_bytes(Path(tmp) / "workers")
     n, T = result.episodes, envs.dataset.DEFAULT_COLLECT[envs.resolve_env_id(name)].horizon
     if block:
         print(f"env step ({u.cfg.substeps} substeps)   {step_ms:8.3f} ms")
@@ -91,6 +105,9 @@ def _bench(name: str, episodes: int | None, keep: Path | None) -> None:
         print(f"reset to a task            {reset_ms:8.3f} ms")
     print(f"collect {n} x {T} steps  {seconds:8.1f} s   ({result.bytes_on_disk / 1e6:.1f} MB on "
           f"disk; {seconds / (n * T) * 1e3:.3f} ms per step all in)")
+    if workers > 1:
+        print(f"collect with {workers} workers  {w_seconds:8.1f} s   ({seconds / w_seconds:.2f}x "
+              f"one process's speed in this run; shards {'identical' if same else 'DIFFER'})")
     full = envs.dataset.DEFAULT_COLLECT[envs.resolve_env_id(name)].episodes
     if n != full:  # a short run (--episodes): scaled linearly, fixed costs included
         print(f"extrapolated to {full} x {T}  {seconds / n * full:8.0f} s")
