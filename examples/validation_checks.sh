@@ -3,10 +3,15 @@
 # above), never on the test cases 0-99. This script reruns those choices:
 #   bash examples/validation_checks.sh block       # the block rows' earlier choices, ~10 min
 #   bash examples/validation_checks.sh planararm   # PlanarArm's n_iter and feedback
+#   bash examples/validation_checks.sh planararm-budget   # its n_iter again, 80 cases, ~40 min
 # block: edge_replay_tol (BlockS), n_iter 10000 (BlockAsym), execution feedback
 # (BlockParam), the context glimpse (BlockParam8), 50 cases each (case seeds 1000-1049).
 # planararm: n_iter 5000 (Table 3) / 10000 / 20000 and feedback off / on, 20 cases each
 # (case seeds 1000-1019), on the shipped model.
+# planararm-budget: the shipped model's n_iter (5000 / 10000 / 20000 / 40000), step cost,
+# replan interval, held expansions and tau_t on cases 1000-1039 (n_iter 5000 and 10000,
+# and 10000 with step cost 1, on 1040-1079 too), and execution feedback's thresholds at
+# n_iter 5000 (examples/feedback_variant.py); results in results/validation/planararm_budget/.
 # Each run is skipped if its JSON exists (rerun to resume). Results: results/validation/;
 # docs/PLANNER.md tables them.
 set -u
@@ -35,5 +40,28 @@ case "${1:-block}" in
       done
     done
     ;;
-  *) echo "usage: $0 block|planararm" >&2; exit 2 ;;
+  planararm-budget)
+    B=$V/planararm_budget
+    arm() {  # arm NAME FIRST FLAGS...: 40 PlanarArm cases from FIRST
+      local name=$1 first=$2; shift 2
+      [ -f "$B/$name.json" ] || MUJOCO_GL=egl .venv/bin/elast evaluate PlanarArm "$@" \
+        --first-case "$first" --cases 40 --quiet --json "$B/$name.json"
+    }
+    for n in 5000 10000 20000 40000; do arm "PlanarArm_n${n}_1000" 1000 --n-iter "$n"; done
+    arm PlanarArm_n5000_1040 1040 --n-iter 5000
+    arm PlanarArm_n10000_1040 1040 --n-iter 10000
+    arm PlanarArm_n10000_stepcost1_1000 1000 --n-iter 10000 --step-cost 1
+    arm PlanarArm_n10000_stepcost1_1040 1040 --n-iter 10000 --step-cost 1
+    arm PlanarArm_n10000_stepcost0.3_1000 1000 --n-iter 10000 --step-cost 0.3
+    arm PlanarArm_n10000_replan10_1000 1000 --n-iter 10000 --n-replan 10
+    arm PlanarArm_n10000_duration2_1000 1000 --n-iter 10000 --control-duration 2
+    arm PlanarArm_n10000_taut1_1000 1000 --n-iter 10000 --tau-t 1
+    for fb in radius=0.75 max_progress=0.15 min_predicted=1.0 cos_min=0.8; do
+      tag=$(echo "$fb" | sed 's/_//; s/=//')
+      f="$B/PlanarArm_n5000_fb-${tag}_1000.json"
+      [ -f "$f" ] || MUJOCO_GL=egl .venv/bin/python examples/feedback_variant.py "$fb" -- \
+        PlanarArm --n-iter 5000 --first-case 1000 --cases 40 --quiet --json "$f"
+    done
+    ;;
+  *) echo "usage: $0 block|planararm|planararm-budget" >&2; exit 2 ;;
 esac

@@ -39,10 +39,16 @@ __all__ = ["aggregate", "cell_stats", "write_results_md", "results_md", "write_p
 
 #: tasks whose ELAST row falls short, and why (measured, docs/MODELS.md); RESULTS.md says it
 SHORTFALLS: dict[str, str] = {
-    "PlanarArm": "below the 80 % it should reach; its latent resolves the arm's small "
-                 "steps poorly (one-step error 0.34 d_avg, with ten times the quick budget "
-                 "for the dynamics and the policy) and the executor stalls (docs/MODELS.md, "
-                 "\"The arm tasks\"); every seed falls short (60, 53, 76 %).",
+    "PlanarArm": "below the 80 % it should reach: 65 +- 9 % over three seeds (63, 55, 77) "
+                 "at n_iter 10000 (Table 3: 5000; chosen on 80 validation cases, 55 of 80 "
+                 "against 46, which on the test cases gave 1-3 points a seed). Its goals lie "
+                 "25-45 d_avg away, and the ensemble's chained predictions drift from the "
+                 "images' latents (1 d_avg after nine steps), so a query ends beside the goal "
+                 "rather than at it and the loop gets there by replanning, within Table 6's "
+                 "75 steps or not; obstacle contacts the model does not predict stall the "
+                 "executor (docs/MODELS.md, \"PlanarArm: how far one query reaches\"). A "
+                 "smaller one-step error (0.295 against 0.342 d_avg, wider dynamics) solved "
+                 "no more validation cases.",
     "Button": "29 +- 3 % over three seeds (26, 28, 33); its seed-0 model solves 5 of 20 "
               "validation cases with Drawer's settings "
               "(held expansions, step cost, goal proposal, plan executor; its defaults now), 0 "
@@ -79,7 +85,9 @@ SHORTFALLS: dict[str, str] = {
              "goal's and the cable round the wrong side of a post (the episodes figure "
              "shows one). Nine planner settings, dynamics trained on their own rollouts and "
              "a wider, coloured drawing of the cable were tried on validation cases and "
-             "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\").",
+             "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\"). "
+             "OMPL's RRT, EST and KPIECE1 on the same model and budget solve about as few "
+             "(6 % each on seeds 0 and 1): on Cable the model, not the search, is the limit.",
     "CableParam": "not trained yet: its default dataset (18000 episodes, with the "
                   "lead-in the Cable data has) took 6261 s to collect here beside three "
                   "other jobs, and its training comes next; `elast report --tasks "

@@ -283,9 +283,10 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     "BlockParam": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
     "BlockParam8": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
     # PlanarArm: execution feedback on, like the other tasks whose obstacles change every
-    # episode; chosen on validation cases (docs/PLANNER.md, "Defaults checked on validation
-    # cases")
-    "PlanarArm": EnvDefaults(n_iter=5000, n_replan=25, feedback=True),
+    # episode, and n_iter 10000 (Table 3: 5000), both chosen on validation cases: at 5000 a
+    # first query's tree ends 13-16 d_avg short of a goal 40 d_avg away, 4 of 5 expansions
+    # discarded (docs/PLANNER.md, "Defaults checked on validation cases")
+    "PlanarArm": EnvDefaults(n_iter=10000, n_replan=25, feedback=True),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25),
     # Button and Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the
     # goal-conditioned action proposal, the plan's own actions executed, n_iter 10000

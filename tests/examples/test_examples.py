@@ -145,3 +145,24 @@ def test_own_model_example(tmp_path):
     # quiet_ompl("warn") in its main(): none of OMPL's per-plan Info lines
     info = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.startswith("Info:")]
     assert not info, info[:5]
+
+
+def test_feedback_variant_records_its_thresholds(tmp_path):
+    """examples/feedback_variant.py: its FIELD=VALUE replaces that FeedbackCfg field (the
+    JSON records it and the script's own command); a wrong field or a task without feedback
+    is one clear error."""
+    script = str(ROOT / "examples" / "feedback_variant.py")
+    out = tmp_path / "fb.json"
+    _run([sys.executable, script, "radius=0.75", "--", "BlockParam", "--cases", "1",
+          "--n-iter", "500", "--quiet", "--json", str(out)], tmp_path)
+    d = json.loads(out.read_text())
+    fb = d["planner_cfg"]["mpc_feedback"]
+    assert fb["radius"] == 0.75 and fb["cos_min"] == 0.5  # the rest are the defaults
+    assert d["command"].startswith("python examples/feedback_variant.py radius=0.75 -- BlockParam")
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    for args, says in ((["radius"], "FIELD=VALUE"), (["width=2"], "FIELD=VALUE"),
+                       (["radius=1"], "without execution feedback")):
+        r = subprocess.run([sys.executable, script, *args, "--", "BlockS", "--cases", "1",
+                            "--n-iter", "300", "--quiet"], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=300, env=env)
+        assert r.returncode != 0 and says in r.stderr, r.stderr[-2000:]

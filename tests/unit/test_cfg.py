@@ -11,9 +11,9 @@ def test_table3_defaults():
     # their held expansions and the plan executor (chosen on validation cases;
     # docs/PLANNER.md); Button's n_iter 10000, Hammer's 30000 (validation cases)
     expect = {"BlockS": (10000, 50), "Drawer": (10000, 25), "Button": (10000, 25),
-              # BlockAsym: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
+              # BlockAsym and PlanarArm: 10000, not Table 3's 5000 (measured; docs/PLANNER.md)
               "Reach": (7500, 25), "Hammer": (30000, 25), "BlockAsym": (10000, 25),
-              "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (5000, 25),
+              "BlockParam": (5000, 25), "BlockParam8": (5000, 25), "PlanarArm": (10000, 25),
               "Cable": (5000, 25), "CableParam": (5000, 25)}
     assert set(PLANNER_DEFAULTS) == set(expect)
     for env, (n_iter, n_replan) in expect.items():
