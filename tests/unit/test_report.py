@@ -221,7 +221,7 @@ def test_store_results_md_and_staleness(tmp_path, monkeypatch):
     (bundle / "config.json").write_text(json.dumps({"weights_sha256": "bbb"}))
     assert store.load(chs[0]) is None
     md = write_results_md(tmp_path / "R.md", store, cells, cases=4, chunk=2).read_text()
-    assert "75" not in md.split("## Steps")[0]
+    assert "75 (1/3 seeds: s0)" not in md and "| ELAST | not run |" in md
 
 
 def test_a_chunk_of_another_replan_interval_is_stale(tmp_path, monkeypatch):
