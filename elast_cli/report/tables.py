@@ -88,11 +88,14 @@ SHORTFALLS: dict[str, str] = {
              "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\"). "
              "OMPL's RRT, EST and KPIECE1 on the same model and budget solve about as few "
              "(6 % each on seeds 0 and 1): on Cable the model, not the search, is the limit.",
-    "CableParam": "not trained yet: its default dataset (18000 episodes, with the "
-                  "lead-in the Cable data has) took 6261 s to collect here beside three "
-                  "other jobs, and its training comes next; `elast report --tasks "
-                  "CableParam --methods elast` collects it (resuming the shards on disk), "
-                  "trains the three seeds and runs the cells.",
+    "CableParam": "0 +- 0 % over three seeds: none of the 300 test cases, and the "
+                  "stock planners on the same model and budget solve none either. Its "
+                  "models, trained like Cable's with the posts' layout read through the "
+                  "context autoencoder, have Cable's failure with a larger one-step error "
+                  "(0.49 d_avg against 0.44): the episodes end with the cable's end at the "
+                  "goal's and the cable on the wrong side of a post (the episodes figure "
+                  "shows one), the first query 6 d_avg short of the goal (docs/MODELS.md, "
+                  "\"CableParam\"); Cable's analysis of where its plans stop applies.",
 }
 
 Agg = dict[tuple[str, str], dict]
