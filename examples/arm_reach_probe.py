@@ -16,6 +16,8 @@ open-loop error along recorded trajectories (the last shard's), in d_avg, by ste
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 import numpy as np
 
@@ -35,8 +37,6 @@ def edge_figures(ch: TransitionChecker, z_from: np.ndarray, z_goal: np.ndarray):
 def open_loop_error(run, data_dir: str, horizon: int = 20) -> np.ndarray:
     """Mean open-loop error (d_avg) of the ensemble mean rolled out from each recorded
     trajectory's first latent under its own actions, at steps 1..horizon."""
-    import json
-    from pathlib import Path
     meta = json.loads((Path(data_dir) / "meta.json").read_text())
     shard = np.load(Path(data_dir) / f"shard_{meta['n_shards'] - 1:05d}.npz")
     ctx = np.load(Path(data_dir) / "contexts.npz")["context_images"]

@@ -22,17 +22,25 @@ from elast_cli.common import write_json
 from elast_cli.main import main
 from elast_ompl.feedback import FeedbackCfg
 
-FIELDS = {f.name: f.type for f in dataclasses.fields(FeedbackCfg)}
+FIELDS = tuple(f.name for f in dataclasses.fields(FeedbackCfg))
 
 
 def parse(items: list[str]) -> dict:
+    """FIELD=VALUE items -> FeedbackCfg overrides, checked as FeedbackCfg checks them."""
     out = {}
     for item in items:
         key, _, raw = item.partition("=")
         if key not in FIELDS or not raw:
             raise SystemExit(f"error: {item!r}: give FIELD=VALUE with FIELD one of "
                              f"{', '.join(FIELDS)}")
-        out[key] = int(raw) if key == "max_records" else float(raw)
+        try:
+            out[key] = int(raw) if key == "max_records" else float(raw)
+        except ValueError:
+            raise SystemExit(f"error: {item!r}: {key} needs a number") from None
+    try:
+        FeedbackCfg(**out)  # a value FeedbackCfg refuses, before any model is loaded
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
     return out
 
 

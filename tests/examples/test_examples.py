@@ -161,6 +161,7 @@ def test_feedback_variant_records_its_thresholds(tmp_path):
     assert d["command"].startswith("python examples/feedback_variant.py radius=0.75 -- BlockParam")
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     for args, says in ((["radius"], "FIELD=VALUE"), (["width=2"], "FIELD=VALUE"),
+                       (["radius=abc"], "needs a number"), (["radius=-1"], "radius > 0"),
                        (["radius=1"], "without execution feedback")):
         r = subprocess.run([sys.executable, script, *args, "--", "BlockS", "--cases", "1",
                             "--n-iter", "300", "--quiet"], cwd=tmp_path, capture_output=True,
