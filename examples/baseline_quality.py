@@ -9,6 +9,11 @@ pairs; pictures of PlaNet's open-loop predictions and of HTM's hallucinations.
 The held-out episodes are collected afresh (seed 10000, as `elast diagnose` does), never
 the training data. Prediction errors are per-pixel mean squared errors in [0, 1] units,
 beside two references: the dataset's mean image, and the last observed frame held.
+``action_effect_mse`` is how far the imagined frames move when the actions are set to zero
+(the same units): beside ``held_frame_mse`` (how far the true frames move from the last
+observed one) it says whether the model's prior uses the actions at all. On the block tasks
+``block_px_open_loop`` is how far (in pixels) the imagined block's red centroid is from the
+observed one after the imagined steps, beside ``block_px_held`` for the last observed frame.
 """
 
 from __future__ import annotations
@@ -21,14 +26,28 @@ import numpy as np
 import torch
 
 
+def red_centroid(img: np.ndarray) -> np.ndarray:
+    """(64, 64, 3) uint8 -> the (x, y) pixel centroid of its red (the block tasks' block),
+    NaN where the image has none."""
+    im = img.astype(np.float32)
+    w = np.clip(im[..., 0] - 0.5 * (im[..., 1] + im[..., 2]) - 40, 0, None)
+    if w.sum() < 1e-3:
+        return np.full(2, np.nan)
+    ys, xs = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    return np.array([(w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()])
+
+
 def planet_quality(world, ds, distance, context_of, warm: int = 5, horizon: int = 15,
-                   n: int = 64, seed: int = 0) -> tuple[dict, tuple]:
+                   n: int = 64, seed: int = 0, block: bool = False) -> tuple[dict, tuple]:
+    """PlaNet's figures on ``n`` held-out episodes; ``block``: also where the imagined
+    block is (its red centroid) against the observed one after ``horizon`` steps, in px."""
     rng = np.random.default_rng(seed)
     eps = rng.choice(ds.obs.shape[0], min(n, ds.obs.shape[0]), replace=False)
     T1 = ds.obs.shape[1]
     horizon = min(horizon, T1 - warm)
     mean_img = ds.obs.reshape(-1, *ds.obs.shape[2:])[::7].mean(0) / 255.0
-    rec, pred, held, mean_ref, r_pred, r_true = [], [], [], [], [], []
+    rec, pred, held, mean_ref, r_pred, r_true, effect = [], [], [], [], [], [], []
+    block_pred, block_held = [], []
     picture = None
     for k, e in enumerate(eps):
         ctx = context_of(e)
@@ -48,18 +67,32 @@ def planet_quality(world, ds, distance, context_of, warm: int = 5, horizon: int 
                 r_pred.append(float(world.net.reward(f, g)))
                 r_true.append(-float(distance(ds.states[e, t + 1][None],
                                               ds.states[e, -1][None])[0]))
+            # the same rollout with the actions set to zero: what the actions change
+            st0, still = state, []
+            for _ in range(horizon):
+                st0, _, _ = world.net.prior(st0, torch.zeros(1, ds.actions.shape[-1]))
+                still.append(world.decode(torch.cat(st0, -1))[0])
         truth = ds.obs[e, warm: warm + horizon] / 255.0
         imgs = np.stack(imgs) / 255.0
+        effect.append(((imgs - np.stack(still) / 255.0) ** 2).mean())
+        if block:
+            seen = red_centroid(ds.obs[e, warm - 1 + horizon])
+            block_pred.append(np.linalg.norm(red_centroid((imgs[-1] * 255).astype(np.uint8))
+                                             - seen))
+            block_held.append(np.linalg.norm(red_centroid(ds.obs[e, warm - 1]) - seen))
         pred.append(((imgs - truth) ** 2).mean())
         held.append(((ds.obs[e, warm - 1] / 255.0 - truth) ** 2).mean())
         mean_ref.append(((mean_img - truth) ** 2).mean())
         if k == 0:
             picture = (ds.obs[e, warm: warm + horizon], (imgs * 255).round().astype(np.uint8))
     from scipy.stats import spearmanr
+    extra = ({"block_px_open_loop": float(np.nanmean(block_pred)),
+              "block_px_held": float(np.nanmean(block_held))} if block else {})
     return {"recon_mse": float(np.mean(rec)), "open_loop_mse": float(np.mean(pred)),
             "held_frame_mse": float(np.mean(held)), "mean_image_mse": float(np.mean(mean_ref)),
+            "action_effect_mse": float(np.mean(effect)),
             "reward_spearman": float(spearmanr(r_pred, r_true).statistic),
-            "warm_frames": warm, "horizon": horizon, "episodes": len(eps)}, picture
+            "warm_frames": warm, "horizon": horizon, "episodes": len(eps), **extra}, picture
 
 
 def htm_quality(memory, ds, context_of, n: int = 1000, seed: int = 0) -> dict:
@@ -125,7 +158,7 @@ def main() -> None:
         from training.planet import load_planet
         world = load_planet(model, env_id)
         q, (truth, predicted) = planet_quality(world, ds, task_state_distance(env_id),
-                                               context_of)
+                                               context_of, block=short.startswith("Block"))
         print("planet", q)
         if args.figures:
             from elast_cli.figures import save_image_rows

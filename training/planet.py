@@ -7,13 +7,21 @@ and a diagonal-Gaussian stochastic state s_t (30) with 200-unit hidden layers, t
 p(s_t | h_t), h_t = GRU(h_{t-1}, [s_{t-1}, a_{t-1}]) and the posterior q(s_t | h_t, e(o_t)),
 and a transposed-convolution decoder from [h_t, s_t] back to the image. It is trained by the
 ELBO on sequences of the dataset: the image's Gaussian log-likelihood (unit variance, summed
-over pixels) and KL(q || p) with 3 free nats, as PlaNet; no environment interaction.
+over pixels) and KL(q || p) with 3 free nats, as PlaNet, plus PlaNet's latent overshooting
+(up to 15 steps), the KL weighted by 30 (``PlaNetCfg.kl_scale``: why); no environment
+interaction.
 Images are the data's mean image subtracted and divided by the data's pixel std (as the CPC
 encoder's input), not PlaNet's [-0.5, 0.5]: with PlaNet's scaling the quick profile's model
 on BlockS decoded every frame to the mean image (reconstruction error 0.00195 per pixel
 against 0.00194 for the mean image; the posterior ignored the 5-pixel block, KL below the
 free nats), since the block's pixels are 0.6 % of the loss; centred and scaled, the moving
-part is what the loss is made of.
+part is what the loss is made of. That scaling weights the image term about 40 times more
+than PlaNet's against the KL, and with the KL at weight 1 the model took a shortcut: the
+posterior's stochastic state carried each frame's news from the image (its mean jumped 2.5
+a step while the block moved 0.08 state units), the GRU path carried the block's position
+(linear R^2 0.94), and the prior learned to ignore the actions (open-loop prediction moved
+0.05 px for the block's 2.3 px a step). Weighting the KL by 30, with latent overshooting,
+makes the prior predict the block from the actions (docs/BASELINES.md: the figures).
 
 The reward head (what C.4 calls labels from privileged access to the goal): r(h_t, s_t, g)
 regresses ``-d(state_t, state_goal) / d_scale`` on the true states of the dataset, where d is
@@ -97,6 +105,22 @@ class PlaNetCfg:
         lr: Adam's rate (PlaNet: 6e-4, eps 1e-4); ``grad_clip`` the gradient norm (1000).
         free_nats: KL below this is not penalised (PlaNet: 3), so the posterior keeps
             information about the image.
+        kl_scale: the KL's weight against the image term (PlaNet: 1; here 30). The images
+            are scaled by the data's pixel std (module docstring), which weights the image
+            term by 1 / std^2 against PlaNet's scaling; with the KL at 1 the posterior
+            passes each frame's news through the stochastic state instead of the prior
+            learning to predict it. 30 was chosen against 1 and 10 on the open-loop
+            prediction of held-out episodes (docs/BASELINES.md), never on test cases.
+        kl_balance: None: the ELBO's KL(q || p), as PlaNet. A number alpha in (0, 1): KL
+            balancing (DreamerV2): ``alpha KL(sg(q) || p) + (1 - alpha) KL(q || sg(p))``,
+            each term with its free nats, so the prior learns towards the posterior faster
+            than the posterior is pulled towards the prior.
+        overshooting: PlaNet's latent overshooting up to this distance (0 or 1: off): from
+            every posterior state of a sequence the prior is rolled open loop with the
+            data's actions, and each d-step prediction (d >= 2) is pulled towards the
+            posterior d steps on by ``KL(sg(q_{t+d}) || p_d)`` (posterior without
+            gradient, as the PlaNet paper), their mean weighted by ``overshooting_scale``.
+            Here 15: every distance a 16-frame sequence holds.
         reward_hidden: the reward head's two hidden layers.
         recon_share: the share of a batch's frames decoded for the image term, a random
             subset each step (the term is their mean, an unbiased estimate of the whole
@@ -118,6 +142,10 @@ class PlaNetCfg:
     lr: float = 6e-4
     grad_clip: float = 1000.0
     free_nats: float = 3.0
+    kl_scale: float = 30.0
+    kl_balance: float | None = None
+    overshooting: int = 15
+    overshooting_scale: float = 1.0
     reward_hidden: int = 200
     recon_share: float = 0.25
     reward_iterations: int = 20000
@@ -129,6 +157,12 @@ class PlaNetCfg:
                 or self.seq_len < 2 or not 0 < self.recon_share <= 1:
             raise ValueError("invalid PlaNetCfg: sizes and budgets must be positive, "
                              "seq_len at least 2, recon_share in (0, 1]")
+        if self.kl_balance is not None and not 0 < self.kl_balance < 1:
+            raise ValueError(f"invalid PlaNetCfg: kl_balance {self.kl_balance} must be in "
+                             "(0, 1), or None for the plain KL")
+        if self.overshooting < 0 or self.overshooting_scale < 0 or self.kl_scale <= 0:
+            raise ValueError("invalid PlaNetCfg: overshooting and overshooting_scale must "
+                             "be >= 0, kl_scale > 0")
 
 
 def planet_profile(name: str) -> PlaNetCfg:
@@ -248,6 +282,30 @@ class PlaNet(nn.Module):
         computed once per query by a planner."""
         return F.elu(self.goal_in(goal_embed))
 
+    def _overshooting(self, h: torch.Tensor, s: torch.Tensor, actions: torch.Tensor,
+                      qm: torch.Tensor, qs: torch.Tensor) -> torch.Tensor:
+        """Latent overshooting (``PlaNetCfg.overshooting``): h (B, L, deter), s (B, L,
+        stoch) the posterior states, actions (B, L-1, A), qm, qs (B, L, stoch) the
+        posteriors (without gradient) -> the mean KL of the d-step predictions, d >= 2."""
+        seq = h.shape[1]
+        top = min(self.cfg.overshooting, seq - 1)
+        # open-loop rollouts from every start t = 0..L-2 at once; after d steps the starts
+        # t <= L-1-d are still inside the sequence
+        cur = (h[:, :-1], s[:, :-1])
+        total, count = h.new_zeros(()), 0
+        for d in range(1, top + 1):
+            n = seq - d
+            hh, sst = cur[0][:, :n], cur[1][:, :n]
+            b = hh.shape[0]
+            (hh, sst), pm, ps = self.prior((hh.reshape(b * n, -1), sst.reshape(b * n, -1)),
+                                           actions[:, d - 1: d - 1 + n].reshape(b * n, -1),
+                                           sample=True)
+            cur = (hh.reshape(b, n, -1), sst.reshape(b, n, -1))
+            if d >= 2:
+                k = _kl(qm[:, d:].reshape(b * n, -1), qs[:, d:].reshape(b * n, -1), pm, ps)
+                total, count = total + k.sum(), count + k.numel()
+        return total / max(count, 1)
+
     def reward(self, feat: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(B, deter + stoch), (B, reward_hidden) ``goal_features`` -> (B,) the predicted
         -d(state, goal) / d_scale."""
@@ -263,27 +321,48 @@ class PlaNet(nn.Module):
         emb = self.embed(flat, ctx).reshape(b, seq, -1)
         state = self.initial(b)
         zero = torch.zeros(b, self.action_dim)
-        feats, kls = [], []
+        feats, hs, ss, post, pri = [], [], [], [], []
         for t in range(seq):
             a = zero if t == 0 else actions[:, t - 1]
-            state, (qm, qs), (pm, ps) = self.posterior(state, a, emb[:, t], sample=True)
+            state, q, p = self.posterior(state, a, emb[:, t], sample=True)
             feats.append(torch.cat(state, -1))
-            kl = (torch.log(ps / qs) + (qs ** 2 + (qm - pm) ** 2) / (2 * ps ** 2) - 0.5).sum(-1)
-            kls.append(kl)
+            hs.append(state[0])
+            ss.append(state[1])
+            post.append(q)
+            pri.append(p)
         feat = torch.stack(feats, 1).reshape(b * seq, -1)
         n_dec = max(1, round(self.cfg.recon_share * b * seq))
         pick = torch.randperm(b * seq)[:n_dec] if n_dec < b * seq else torch.arange(b * seq)
         recon = self.decoder(feat[pick])
         rec = 0.5 * (recon - self.pixels(flat[pick])).pow(2).sum((1, 2, 3)).mean()
-        kl = torch.stack(kls, 1)
-        kl_loss = torch.clamp(kl.mean(), min=self.cfg.free_nats)
+        qm, qs = (torch.stack(x, 1) for x in zip(*post))
+        pm, ps = (torch.stack(x, 1) for x in zip(*pri))
+        kl = _kl(qm, qs, pm, ps)
+        fn, alpha = self.cfg.free_nats, self.cfg.kl_balance
+        if alpha is None:
+            kl_loss = torch.clamp(kl.mean(), min=fn)
+        else:
+            kl_loss = (alpha * torch.clamp(_kl(qm.detach(), qs.detach(), pm, ps).mean(), min=fn)
+                       + (1 - alpha) * torch.clamp(_kl(qm, qs, pm.detach(),
+                                                       ps.detach()).mean(), min=fn))
+        metrics = {}
+        if self.cfg.overshooting >= 2 and seq >= 3:
+            over = self._overshooting(torch.stack(hs, 1), torch.stack(ss, 1), actions,
+                                      qm.detach(), qs.detach())
+            kl_loss = kl_loss + self.cfg.overshooting_scale * torch.clamp(over, min=fn)
+            metrics["kl_over"] = over.item()
         gctx = None if context is None else context
         g = self.goal_features(self.embed(goal_images, gctx).detach())
         r = self.reward(feat.detach(), g.repeat_interleave(seq, 0))
         r_loss = 0.5 * (r - labels.reshape(-1)).pow(2).mean()
         metrics = {"recon": rec.item() / (3 * 64 * 64), "kl": kl.mean().item(),
-                   "reward_mse": 2 * r_loss.item()}
-        return rec + kl_loss + r_loss, metrics
+                   "reward_mse": 2 * r_loss.item(), **metrics}
+        return rec + self.cfg.kl_scale * kl_loss + r_loss, metrics
+
+
+def _kl(qm: torch.Tensor, qs: torch.Tensor, pm: torch.Tensor, ps: torch.Tensor):
+    """KL(N(qm, qs) || N(pm, ps)) of diagonal Gaussians, summed over the last axis."""
+    return (torch.log(ps / qs) + (qs ** 2 + (qm - pm) ** 2) / (2 * ps ** 2) - 0.5).sum(-1)
 
 
 # --- training ----------------------------------------------------------------------------

@@ -13,6 +13,7 @@ import torch
 from tests.training.synthetic import dot_dataset
 from training import BundleError
 from training.planet import (
+    PlaNet,
     PlaNetCfg,
     d_scale_of,
     load_planet,
@@ -116,3 +117,68 @@ def test_a_planet_of_another_bundle_is_refused(trained, tmp_path, tiny_ctx_bundl
     shutil.copytree(planet_dir(bundle), planet_dir(other))
     with pytest.raises(BundleError, match="beside another model"):
         load_planet(other)
+
+
+def test_kl_balancing_and_overshooting_settings_are_checked():
+    with pytest.raises(ValueError, match="kl_balance"):
+        PlaNetCfg(kl_balance=1.0)
+    with pytest.raises(ValueError, match="overshooting"):
+        PlaNetCfg(overshooting=-1)
+
+
+def test_overshooting_compares_each_rollout_with_the_posterior_d_steps_on():
+    """A prior that adds the action to the state: from every start t the d-step rollout
+    with the data's actions lands exactly on the posterior at t + d, so the overshooting KL
+    is zero; shift the actions by one step and it is not."""
+    cfg = PlaNetCfg(**{**planet_profile("tiny").__dict__, "overshooting": 5})
+    net = PlaNet(cfg, action_dim=1, has_context=False)
+
+    def adding_prior(state, action, sample=False):
+        h, s = state
+        return (h + action, s + action), s + action, torch.ones_like(s)
+
+    net.prior = adding_prior
+    b, seq = 3, 7
+    actions = torch.rand(b, seq - 1, 1)
+    pos = torch.cat([torch.zeros(b, 1, 1), actions.cumsum(1)], 1)  # the state at each frame
+    s = pos.expand(b, seq, cfg.stoch).contiguous()
+    h = pos.expand(b, seq, cfg.deter).contiguous()
+    qs = torch.ones_like(s)
+    assert net._overshooting(h, s, actions, s, qs).item() == pytest.approx(0.0, abs=1e-6)
+    shifted = torch.roll(actions, 1, dims=1)
+    assert net._overshooting(h, s, shifted, s, qs).item() > 1e-3
+
+
+def test_balanced_kl_and_overshooting_train_the_prior_from_the_loss(dot_data):
+    torch.manual_seed(0)
+    cfg = PlaNetCfg(**{**planet_profile("tiny").__dict__, "kl_balance": 0.8,
+                       "overshooting": 3, "free_nats": 0.0})
+    net = PlaNet(cfg, dot_data.action_dim, has_context=False)
+    imgs = torch.from_numpy(dot_data.obs[:2, :4])
+    acts = torch.from_numpy(dot_data.actions[:2, :3])
+    loss, metrics = net.loss(imgs, acts, None, imgs[:, -1], torch.zeros(2, 4))
+    assert np.isfinite(metrics["kl_over"]) and metrics["kl_over"] > 0
+    loss.backward()
+    assert net.prior_net[0].weight.grad.abs().sum() > 0
+
+
+def test_the_quality_probe_says_whether_the_prior_uses_the_actions(trained, monkeypatch):
+    """examples/baseline_quality.py's action effect: zero for a prior that ignores the
+    actions, above zero for the trained one."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[2] / "examples" / "baseline_quality.py"
+    spec = importlib.util.spec_from_file_location("baseline_quality", path)
+    bq = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bq)
+    bundle, _, _ = trained
+    world = load_planet(bundle, env_id="synthetic/Dot-v0")
+    ds = dot_dataset(12, 8, seed=4)
+    q, _ = bq.planet_quality(world, ds, _euclid, lambda e: None, warm=3, horizon=4, n=6)
+    assert q["action_effect_mse"] > 0 and q["horizon"] == 4
+    real_prior = world.net.prior
+    monkeypatch.setattr(world.net, "prior",
+                        lambda state, action, sample=False: real_prior(
+                            state, torch.zeros_like(action), sample))
+    q0, _ = bq.planet_quality(world, ds, _euclid, lambda e: None, warm=3, horizon=4, n=6)
+    assert q0["action_effect_mse"] == 0.0
