@@ -66,9 +66,9 @@ class LatCoCfg:
             last iteration, grown geometrically between. Too small at the end: the states
             leave what the actions can reach and the plan's rollout does not follow them;
             too large at the start: the states cannot move from their initial rollout.
-            The final weight was compared on 10 BlockS easy validation cases: 100 solved 5,
-            1000 4, 10000 5 (``results/validation/BlockS_easy_latco_dyn_weight.json``): no
-            clear difference; 100 is the default.
+            The final weight was compared on 10 BlockS easy validation cases: 100 solved 6,
+            1000 3, 10000 2 (``results/validation/BlockS_easy_latco_dyn_weight.json``);
+            100 is the default.
         action_weight: the penalty on actions outside their bounds (squared excess).
         n_replan: steps executed from a plan (25, 3 in Hammer).
         goal_radius: as for PlaNetPlanCfg.
