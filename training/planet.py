@@ -17,11 +17,11 @@ against 0.00194 for the mean image; the posterior ignored the 5-pixel block, KL 
 free nats), since the block's pixels are 0.6 % of the loss; centred and scaled, the moving
 part is what the loss is made of. That scaling weights the image term about 40 times more
 than PlaNet's against the KL, and with the KL at weight 1 the model took a shortcut: the
-posterior's stochastic state carried each frame's news from the image (its mean jumped 2.5
-a step while the block moved 0.08 state units), the GRU path carried the block's position
-(linear R^2 0.94), and the prior learned to ignore the actions (open-loop prediction moved
-0.05 px for the block's 2.3 px a step). Weighting the KL by 30, with latent overshooting,
-makes the prior predict the block from the actions (docs/BASELINES.md: the figures).
+posterior carried each frame's news from the image (KL 52 nats a step after 3000 steps)
+and the prior learned to ignore the actions (zeroing them changed the imagined frames by
+0.0001 per pixel, where the true frames move 0.0034). Weighting the KL by 30, with latent
+overshooting, makes the prior predict the block from the actions (docs/BASELINES.md: the
+figures).
 
 The reward head (what C.4 calls labels from privileged access to the goal): r(h_t, s_t, g)
 regresses ``-d(state_t, state_goal) / d_scale`` on the true states of the dataset, where d is
@@ -110,7 +110,8 @@ class PlaNetCfg:
             term by 1 / std^2 against PlaNet's scaling; with the KL at 1 the posterior
             passes each frame's news through the stochastic state instead of the prior
             learning to predict it. 30 was chosen against 1 and 10 on the open-loop
-            prediction of held-out episodes (docs/BASELINES.md), never on test cases.
+            prediction of held-out episodes (docs/BASELINES.md), never on test or
+            validation cases.
         kl_balance: None: the ELBO's KL(q || p), as PlaNet. A number alpha in (0, 1): KL
             balancing (DreamerV2): ``alpha KL(sg(q) || p) + (1 - alpha) KL(q || sg(p))``,
             each term with its free nats, so the prior learns towards the posterior faster
@@ -321,16 +322,15 @@ class PlaNet(nn.Module):
         emb = self.embed(flat, ctx).reshape(b, seq, -1)
         state = self.initial(b)
         zero = torch.zeros(b, self.action_dim)
-        feats, hs, ss, post, pri = [], [], [], [], []
+        feats, post, pri = [], [], []
         for t in range(seq):
             a = zero if t == 0 else actions[:, t - 1]
             state, q, p = self.posterior(state, a, emb[:, t], sample=True)
             feats.append(torch.cat(state, -1))
-            hs.append(state[0])
-            ss.append(state[1])
             post.append(q)
             pri.append(p)
-        feat = torch.stack(feats, 1).reshape(b * seq, -1)
+        feats = torch.stack(feats, 1)  # (B, L, deter + stoch)
+        feat = feats.reshape(b * seq, -1)
         n_dec = max(1, round(self.cfg.recon_share * b * seq))
         pick = torch.randperm(b * seq)[:n_dec] if n_dec < b * seq else torch.arange(b * seq)
         recon = self.decoder(feat[pick])
@@ -347,8 +347,8 @@ class PlaNet(nn.Module):
                                                        ps.detach()).mean(), min=fn))
         metrics = {}
         if self.cfg.overshooting >= 2 and seq >= 3:
-            over = self._overshooting(torch.stack(hs, 1), torch.stack(ss, 1), actions,
-                                      qm.detach(), qs.detach())
+            over = self._overshooting(feats[..., :self.cfg.deter], feats[..., self.cfg.deter:],
+                                      actions, qm.detach(), qs.detach())
             kl_loss = kl_loss + self.cfg.overshooting_scale * torch.clamp(over, min=fn)
             metrics["kl_over"] = over.item()
         gctx = None if context is None else context
