@@ -16,7 +16,7 @@ import numpy as np
 #: before them was collected with (a recorded ``env_cfg`` without the key ran with it)
 LEGACY_CFG_DEFAULTS: dict[str, Any] = {"track_substeps": 0, "data_policy.start_share": 0.0,
                                        "data_policy.lead_in_max": 0, "draw_radius": None,
-                                       "draw_gradient": False}
+                                       "draw_gradient": False, "quasi_static": False}
 """Values that settings added later had before they existed, by dotted name (a nested
 config's field as ``"data_policy.start_share"``): records from before the setting lack it.
 One namespace for every environment (``data_policy.start_share`` is Metaworld's,

@@ -216,6 +216,13 @@ class CableCfg:
     """Draw the cable's segments in a colour ramp from the anchor (orange) to the driven end
     (green) rather than in one colour, so the image tells which part of the cable lies where
     (where it crosses itself, too)."""
+    quasi_static: bool = False
+    """Bring the cable to rest at the end of every step (all velocities set to zero after the
+    step's substeps), as a cable dragged over a table with friction is. Without it the
+    cable keeps moving between steps, and a frame does not tell how: under the same action
+    from the same shape, with and without the velocities the last steps left, the segments
+    end a mean 3.9 mm apart, against 7.0 mm of motion a step (docs/ENVIRONMENTS.md, "The
+    cable's hidden motion"), so a model of one image cannot predict the next."""
     max_tries: int = 200
     """Draws per test case (or layout) before ``sample_task`` (``sample_context``) gives up."""
     data_policy: CableDataPolicyCfg = CableDataPolicyCfg()
@@ -666,9 +673,19 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         mj.mj_setState(self.model, self.data, np.asarray(state, np.float64), self._state_spec)
         mj.mj_forward(self.model, self.data)
 
-    def _simulate(self, action: np.ndarray) -> None:
+    def _begin_step(self, action: np.ndarray) -> None:
         self.data.ctrl[:] = np.clip(action, -1.0, 1.0) * self.cfg.max_speed
+
+    def _end_step(self) -> None:
+        """Quasi-statically, the step ends with the cable and the end at rest."""
+        if self.cfg.quasi_static:
+            self.data.qvel[:] = 0.0
+            self.data.qacc_warmstart[:] = 0.0
+
+    def _simulate(self, action: np.ndarray) -> None:
+        self._begin_step(action)
         self._mj.mj_step(self.model, self.data, nstep=self.cfg.substeps)
+        self._end_step()
         # mj_step leaves the positions of its last substep's start: bring them up to qpos
         # (the state, the image and a restored sim state then agree)
         self._mj.mj_kinematics(self.model, self.data)
@@ -1027,10 +1044,11 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             if left == 0:
                 a, left = rng.uniform(-1.0, 1.0, 2), int(rng.integers(hold[0], hold[1] + 1))
             left -= 1
-            self.data.ctrl[:] = a * self.cfg.max_speed
+            self._begin_step(a)
             for _ in range(self.cfg.substeps):
                 mj.mj_step(self.model, self.data)
                 worst = np.maximum(worst, self.measure())
+            self._end_step()
         return PhysicsCheckResult(steps, steps * self.cfg.substeps, *map(float, worst),
                                   seconds=time.perf_counter() - t0)
 

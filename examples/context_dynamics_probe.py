@@ -8,8 +8,10 @@ splits them by layout (a fifth of the layouts held out), and fits one-step MLPs
 z, a[, context] -> z' - z of the bundle's size (4 x 64, 20000 Adam steps of 64) with
 four context inputs: none, the bundle's 16-d context-AE vector, the true obstacle
 parameters (8 rectangles x 5 numbers, in the layout's own order), and the context image's
-window around the block (``training.models.ContextGlimpse``, half width 8 px, its locator
-fitted here on the training layouts' images: what ``context_glimpse`` gives the heads).
+window around the agent (``training.models.ContextGlimpse``, half width ``--radius`` 8 px,
+every ``--stride`` 2nd pixel, its locator fitted here on the training layouts' images: what
+``context_glimpse`` gives the heads). The agent's own first two state numbers (the block's
+position, the arm's joints) tell a blocked step: it moved less than half as far as commanded.
 It prints the one-step
 error over d_avg on free transitions (the block moved at least half as far as commanded)
 and on blocked ones, for the training layouts and for the held-out layouts.
@@ -42,6 +44,8 @@ def main() -> None:
     p.add_argument("data")
     p.add_argument("--shards", type=int, default=60, help="first N shards of the dataset")
     p.add_argument("--iterations", type=int, default=20000)
+    p.add_argument("--radius", type=int, default=8, help="the window's half width (px)")
+    p.add_argument("--stride", type=int, default=2, help="every stride-th pixel of it")
     args = p.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -57,7 +61,7 @@ def main() -> None:
 
     t0 = time.perf_counter()
     z_eps, a_eps, blocked_eps, layout, pix_eps = [], [], [], [], []
-    glimpse = ContextGlimpse(model.latent_dim, radius=8, stride=2)
+    glimpse = ContextGlimpse(model.latent_dim, radius=args.radius, stride=args.stride)
     for k in range(args.shards):
         s = np.load(data / f"shard_{k:05d}.npz")
         for ci in np.unique(s["context_index"]):

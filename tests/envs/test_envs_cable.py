@@ -328,3 +328,55 @@ def test_drawn_cable_changes_the_image_not_the_physics():
     assert settings_differ(old, json.loads(json.dumps(dataclasses.asdict(thin)))) == []
     assert settings_differ(old, json.loads(json.dumps(dataclasses.asdict(wide)))) == [
         "draw_gradient", "draw_radius"]
+
+
+def _step_twice(u, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The segment centres after one step from the current sim state, as it is and with
+    every velocity set to zero first (the state is restored after each)."""
+    s = u.get_sim_state()
+    u._simulate(action)
+    as_is = u.segment_centres()
+    u.set_sim_state(s)
+    u.data.qvel[:] = 0.0
+    u._mj.mj_forward(u.model, u.data)
+    u._simulate(action)
+    zeroed = u.segment_centres()
+    u.set_sim_state(s)
+    return as_is, zeroed
+
+
+def test_quasi_static_steps_depend_on_the_shape_and_action_alone():
+    """Without ``quasi_static`` the velocities left by the last steps move the cable by
+    millimetres that no frame shows; with it every step ends at rest, so the next step's
+    outcome is that of the shape and the action, and a record from before the setting
+    existed counts as moving freely."""
+    import dataclasses
+
+    from envs.base import settings_differ
+    from envs.cable import CableCfg
+
+    gaps = {}
+    for qs in (False, True):
+        env = envs.make("Cable", cfg=dataclasses.replace(CableCfg(), quasi_static=qs))
+        try:
+            u = env.unwrapped
+            env.reset(options={"config": u.configurations()[0]})
+            rng = np.random.default_rng(5)
+            worst = 0.0
+            for _ in range(6):
+                a = rng.uniform(-1, 1, 2).astype(np.float32)
+                as_is, zeroed = _step_twice(u, a)
+                worst = max(worst, float(np.linalg.norm(as_is - zeroed, axis=1).mean()))
+                env.step(a)
+            if qs:
+                assert np.abs(u.data.qvel).max() == 0.0
+            gaps[qs] = worst
+        finally:
+            env.close()
+    assert gaps[False] > 1e-3  # a millimetre and more of motion the image does not show
+    assert gaps[True] < 1e-9
+    cfg = json.loads(json.dumps(dataclasses.asdict(CableCfg())))
+    old = {k: v for k, v in cfg.items() if k != "quasi_static"}
+    on = dict(cfg, quasi_static=True)
+    assert settings_differ(old, dict(cfg, quasi_static=False)) == []
+    assert settings_differ(old, on) == ["quasi_static"]

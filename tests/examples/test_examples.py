@@ -167,3 +167,21 @@ def test_feedback_variant_records_its_thresholds(tmp_path):
                             "--n-iter", "300", "--quiet"], cwd=tmp_path, capture_output=True,
                            text=True, timeout=300, env=env)
         assert r.returncode != 0 and says in r.stderr, r.stderr[-2000:]
+
+
+@pytest.mark.mujoco
+def test_cable_markov_probe_measures_the_hidden_motion(tmp_path):
+    """examples/cable_markov_probe.py: the moving cable's steps depend on velocities no frame
+    shows; the quasi-static cable's do not."""
+    pytest.importorskip("mujoco")
+    script = str(ROOT / "examples" / "cable_markov_probe.py")
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    figures = {}
+    for qs in ("false", "true"):
+        r = subprocess.run([sys.executable, script, "--episodes", "2", "--steps", "6",
+                            "--env-set", f"quasi_static={qs}"], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr[-3000:]
+        line = [ln for ln in r.stdout.splitlines() if "segments end" in ln][-1]
+        figures[qs] = float(line.split("segments end ")[1].split(" mm")[0])
+    assert figures["false"] > 0.5 and figures["true"] == 0.0
