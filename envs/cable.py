@@ -673,6 +673,23 @@ class CableEnv(ImageEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         mj.mj_setState(self.model, self.data, np.asarray(state, np.float64), self._state_spec)
         mj.mj_forward(self.model, self.data)
 
+    def step_outcomes(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The segment centres (N, 2) after one step of ``action`` from the current sim
+        state, as it is and with every velocity set to zero first: how far apart they end is
+        the motion no frame shows (``examples/cable_markov_probe.py``). Time, positions and
+        velocities are left as they were (the solver's warm start is recomputed)."""
+        s = self.get_sim_state()
+        try:
+            self._simulate(action)
+            as_is = self.segment_centres()
+            self.set_sim_state(s)
+            self.data.qvel[:] = 0.0
+            self._mj.mj_forward(self.model, self.data)
+            self._simulate(action)
+            return as_is, self.segment_centres()
+        finally:
+            self.set_sim_state(s)
+
     def _begin_step(self, action: np.ndarray) -> None:
         self.data.ctrl[:] = np.clip(action, -1.0, 1.0) * self.cfg.max_speed
 

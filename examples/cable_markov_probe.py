@@ -45,18 +45,11 @@ def main() -> None:
             for t in range(args.steps):
                 a = rng.uniform(-1, 1, 2).astype(np.float32)
                 if t >= 3:  # after a few steps, the cable is moving
-                    s, p0 = u.get_sim_state(), u.segment_centres()
-                    u._simulate(a)
-                    p1, e1 = u.segment_centres(), u.end_position
-                    u.set_sim_state(s)
-                    u.data.qvel[:] = 0.0
-                    u._mj.mj_forward(u.model, u.data)
-                    u._simulate(a)
-                    p2, e2 = u.segment_centres(), u.end_position
-                    u.set_sim_state(s)
+                    p0 = u.segment_centres()
+                    p1, p2 = u.step_outcomes(a)
                     hidden.append(np.linalg.norm(p1 - p2, axis=1).mean())
                     motion.append(np.linalg.norm(p1 - p0, axis=1).mean())
-                    end.append(np.linalg.norm(e1 - e2))
+                    end.append(np.linalg.norm(p1[-1] - p2[-1]))
                 env.step(a)
         steps = []
         for case in range(1000, 1000 + args.cases):
@@ -69,7 +62,7 @@ def main() -> None:
     print(f"{args.env} {' '.join(args.env_set) or '(defaults)'}: {len(hidden)} steps; mean "
           f"segment motion a step {motion.mean():.1f} mm; with the velocities zeroed the "
           f"segments end {hidden.mean():.1f} mm away (median {np.median(hidden):.1f}, 90th "
-          f"percentile {np.percentile(hidden, 90):.1f}), the driven end {end.mean():.1f} mm")
+          f"percentile {np.percentile(hidden, 90):.1f}), the segment at the driven end {end.mean():.1f} mm")
     if steps:
         ok = [k for k in steps if k >= 0]
         print(f"retrace controller, cases 1000-{999 + len(steps)}: {len(ok)} of {len(steps)} "

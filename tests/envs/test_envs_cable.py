@@ -330,21 +330,6 @@ def test_drawn_cable_changes_the_image_not_the_physics():
         "draw_gradient", "draw_radius"]
 
 
-def _step_twice(u, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The segment centres after one step from the current sim state, as it is and with
-    every velocity set to zero first (the state is restored after each)."""
-    s = u.get_sim_state()
-    u._simulate(action)
-    as_is = u.segment_centres()
-    u.set_sim_state(s)
-    u.data.qvel[:] = 0.0
-    u._mj.mj_forward(u.model, u.data)
-    u._simulate(action)
-    zeroed = u.segment_centres()
-    u.set_sim_state(s)
-    return as_is, zeroed
-
-
 def test_quasi_static_steps_depend_on_the_shape_and_action_alone():
     """Without ``quasi_static`` the velocities left by the last steps move the cable by
     millimetres that no frame shows; with it every step ends at rest, so the next step's
@@ -365,7 +350,11 @@ def test_quasi_static_steps_depend_on_the_shape_and_action_alone():
             worst = 0.0
             for _ in range(6):
                 a = rng.uniform(-1, 1, 2).astype(np.float32)
-                as_is, zeroed = _step_twice(u, a)
+                before = (u.data.time, u.data.qpos.copy(), u.data.qvel.copy())
+                as_is, zeroed = u.step_outcomes(a)
+                assert u.data.time == before[0]  # the probe leaves the cable as it was
+                np.testing.assert_allclose(u.data.qpos, before[1], rtol=0, atol=1e-9)
+                np.testing.assert_allclose(u.data.qvel, before[2], rtol=0, atol=1e-9)
                 worst = max(worst, float(np.linalg.norm(as_is - zeroed, axis=1).mean()))
                 env.step(a)
             if qs:
