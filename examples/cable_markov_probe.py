@@ -62,7 +62,8 @@ def main() -> None:
     print(f"{args.env} {' '.join(args.env_set) or '(defaults)'}: {len(hidden)} steps; mean "
           f"segment motion a step {motion.mean():.1f} mm; with the velocities zeroed the "
           f"segments end {hidden.mean():.1f} mm away (median {np.median(hidden):.1f}, 90th "
-          f"percentile {np.percentile(hidden, 90):.1f}), the segment at the driven end {end.mean():.1f} mm")
+          f"percentile {np.percentile(hidden, 90):.1f}), the segment at the driven end "
+          f"{end.mean():.1f} mm")
     if steps:
         ok = [k for k in steps if k >= 0]
         print(f"retrace controller, cases 1000-{999 + len(steps)}: {len(ok)} of {len(steps)} "
