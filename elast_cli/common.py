@@ -82,6 +82,19 @@ def seconds(text: str) -> float:
     return v
 
 
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0 (a distance in d_avg)."""
+    import argparse
+    import math
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 < v < math.inf:
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return v
+
+
 def non_negative_float(text: str) -> float:
     """An argparse type: a finite number >= 0 (a cost weight)."""
     import argparse

@@ -30,6 +30,7 @@ from elast_cli.common import (
     make_env,
     non_negative,
     non_negative_float,
+    positive_float,
     resolve_env,
     seconds,
     unit_interval,
@@ -54,8 +55,9 @@ BASELINES = ("cem", "collocation", "gcbc", "visual_gcbc", "planet", "latco", "ht
 #: the model a baseline loads from beside the bundle (``<bundle>/baselines/<name>``)
 COMPANION_OF = {"gcbc": "gcbc", "visual_gcbc": "visual_gcbc", "planet": "planet",
                 "latco": "planet", "htm": "htm"}
-#: MPCCfg fields set on the command line (``--executor``, ``--n-replan``)
-MPC_KEYS = ("executor", "n_replan")
+#: MPCCfg fields set on the command line (``--executor``, ``--n-replan``,
+#: ``--progress-window``, ``--progress-tube``)
+MPC_KEYS = ("executor", "n_replan", "progress_window", "progress_tube")
 
 #: ELAST ablations (appendix D.2-D.5) as ElastCfg overrides. The beta-VAE ablations (D.1)
 #: are models, not planner settings: pass a bundle trained with `elast train --encoder vae`.
@@ -99,6 +101,8 @@ class PlanSettings:
     n_replan: int | None = None
     feedback: str | None = None
     shortcut: int | None = None
+    progress_window: int | None = None
+    progress_tube: float | None = None
     cem_iterations: int | None = None
     cem_horizon: int | None = None
     cem_candidates: int | None = None
@@ -337,7 +341,8 @@ def recorded_cfg(controller, mpc) -> dict:
     """The ``planner_cfg`` a chunk records: a model-based planner's own config (the
     baseline ``controller``'s, else ELAST's / the stock planners' ``mpc.planner``) plus the
     MPC loop's execution feedback (``mpc_feedback``: the FeedbackCfg fields, or None when
-    off) and, for the tree planners, the MPC loop's executor (``mpc_executor``); {} for a
+    off) and, for the tree planners, the MPC loop's executor (``mpc_executor``, and the
+    "progress" executor's settings, ``mpc_progress``); {} for a
     goal-conditioned policy (no config of its own, no model to correct)."""
     if controller is not None and not hasattr(controller, "cfg"):
         return {}
@@ -347,6 +352,9 @@ def recorded_cfg(controller, mpc) -> dict:
     out = {**own, "mpc_feedback": fb}
     if controller is None:  # the tree planners' executor (a baseline executes its own)
         out["mpc_executor"] = mpc.executor
+        out["mpc_progress"] = None if mpc.executor != "progress" else {
+            "window": mpc.progress_window, "tube": mpc.progress_tube,
+            "candidates": mpc.progress_candidates}
     return out
 
 
@@ -649,7 +657,8 @@ def _check_ablation(planner: str, s: PlanSettings) -> None:
     if cem_flags and planner not in ("elast", "rrt", "est", "kpiece1", "cem", "planet"):
         raise UsageError(f"--{cem_flags[0].replace('_', '-')} sets the CEM of the cem and "
                          f"planet baselines; the {planner} baseline runs no CEM")
-    for flag in ("control_duration", "step_cost", "executor", "n_replan"):
+    for flag in ("control_duration", "step_cost", "executor", "n_replan", "progress_window",
+                 "progress_tube"):
         if getattr(s, flag) is not None and planner in BASELINES:
             raise UsageError(f"--{flag.replace('_', '-')} applies to the tree planners (ELAST, "
                              f"rrt, est, kpiece1); the {planner} baseline grows no tree and "
@@ -657,6 +666,13 @@ def _check_ablation(planner: str, s: PlanSettings) -> None:
     if s.shortcut is not None and planner in BASELINES:
         raise UsageError(f"--shortcut is the tree planners' executor (ELAST, rrt, est, "
                          f"kpiece1); the {planner} baseline executes its own actions")
+    progress = [f for f in ("progress_window", "progress_tube") if getattr(s, f) is not None]
+    if progress and planner not in BASELINES:
+        from elast_ompl.planner.cfg import env_defaults
+        executor = s.executor or env_defaults(short_name(resolve_env(s.env))).executor
+        if executor != "progress":
+            raise UsageError(f"--{progress[0].replace('_', '-')} sets the progress executor; "
+                             f"this run's executor is {executor!r}: add --executor progress")
 
 
 def evaluate_from_args(args, keep_cases: bool = False) -> dict:
@@ -741,7 +757,8 @@ def cmd_evaluate(args) -> None:
 # --- elast benchmark --------------------------------------------------------------
 def cmd_benchmark(args) -> None:
     from elast_cli.ompl_bench import run_benchmark
-    for flag in ("feedback", "shortcut", "executor", "n_replan"):
+    for flag in ("feedback", "shortcut", "executor", "n_replan", "progress_window",
+                 "progress_tube"):
         if getattr(args, flag, None) is not None:
             raise UsageError(f"--{flag.replace('_', '-')} belongs to MPC episodes (elast plan, "
                              "elast evaluate); a benchmark plans single queries, with "
@@ -831,8 +848,10 @@ def add_settings_flags(p) -> None:
                         "docs/PLANNER.md gives none)")
     p.add_argument("--executor", default=None, choices=EXECUTORS,
                    help="how the MPC loop acts between replans: policy (the one-step "
-                        "policy towards the next waypoint, the paper's) or plan (the "
-                        "plan's own actions, open loop); default: the task's")
+                        "policy towards the next waypoint, the paper's), plan (the "
+                        "plan's own actions, open loop) or progress (of sampled actions, "
+                        "the one the model says lands furthest along the path); default: "
+                        "the task's")
     p.add_argument("--n-replan", type=count, default=None,
                    help="MPC steps between replans (default: the task's, appendix "
                         "A.1.2 unless docs/PLANNER.md says otherwise)")
@@ -845,6 +864,12 @@ def add_settings_flags(p) -> None:
                    help="the executor steers to the furthest of the next N waypoints "
                         "that is one executable step away (default 4; 1: every waypoint "
                         "in turn, as the paper's loop)")
+    p.add_argument("--progress-window", type=_positive_int, default=None,
+                   help="--executor progress: how many waypoints ahead a step may land "
+                        "near (default 8)")
+    p.add_argument("--progress-tube", type=positive_float, default=None,
+                   help="--executor progress: how far from a waypoint, in d_avg, a step "
+                        "may land (default 1.0)")
     for name, what in (("iterations", "I"), ("horizon", "H"), ("candidates", "K"),
                        ("elite", "elite size")):
         p.add_argument(f"--cem-{name}", type=count, default=None,

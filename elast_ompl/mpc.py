@@ -49,7 +49,7 @@ __all__ = ["EXECUTORS", "Controller", "Episode", "EpisodeResult", "MPCCfg", "Seq
 FEEDBACK_MODES = ("density", "stay_put", None)
 
 #: how the MPC loop picks a step's action (``MPCCfg.executor``)
-EXECUTORS = ("policy", "plan")
+EXECUTORS = ("policy", "plan", "progress")
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +105,23 @@ class MPCCfg:
             observed steps the plan's actions still do what the model predicted
             (docs/PLANNER.md, "Held expansions, step cost, and executing the plan's
             actions").
+            "progress" (ours): each step, sampled actions (uniform draws, the policy's
+            actions towards the next waypoints, and those stretched to the action box's
+            edge) are propagated by the ensemble; of the predictions that pass the
+            planner's rejection tests and land within ``progress_tube`` d_avg of one of the
+            next ``progress_window`` waypoints, the one that leaves the least of the path
+            to go is executed (``_progress_action``). The path gives the route, the step is
+            as long as the model says is safe: where the path is a zig-zag of short
+            random-action edges, the policy executor walks every zig-zag (docs/PLANNER.md,
+            "The progress executor"). Falls back to the policy's step when no prediction
+            lands in the tube.
+        progress_window: waypoints ahead the "progress" executor may land near. Too large:
+            a waypoint far along the path but close in latent space (across an obstacle)
+            comes within reach. Too small: it cannot cut a long zig-zag.
+        progress_tube: how far (d_avg) from a waypoint a "progress" step may land. Too
+            large: steps leave the path's route; too small: only steps that land on a
+            waypoint count, and the zig-zags stay.
+        progress_candidates: uniform actions drawn per step by the "progress" executor.
         reseed_ompl: before each query of a stock planner (RRT, EST, KPIECE1), seed OMPL's
             process-wide seed generator from that query's seed (``planner.seed`` + the
             replan index; ``plan_with(..., reseed_ompl=True)``), so an episode with a stock
@@ -126,13 +143,21 @@ class MPCCfg:
     feedback: FeedbackCfg | None = None
     executor: str = "policy"
     reseed_ompl: bool = True
+    progress_window: int = 8
+    progress_tube: float = 1.0
+    progress_candidates: int = 256
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         n_max = 1 if self.n_max is None else self.n_max
-        if min(self.n_replan, n_max, self.lookahead, self.stall_steps, self.shortcut) < 1:
-            raise ValueError("n_replan, n_max, lookahead, stall_steps and shortcut must be >= 1")
+        if min(self.n_replan, n_max, self.lookahead, self.stall_steps, self.shortcut,
+               self.progress_window, self.progress_candidates) < 1:
+            raise ValueError("n_replan, n_max, lookahead, stall_steps, shortcut, "
+                             "progress_window and progress_candidates must be >= 1")
+        if not 0 < self.progress_tube < float("inf"):
+            raise ValueError(f"progress_tube must be a positive number of d_avg, got "
+                             f"{self.progress_tube!r}")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError("time_limit must be positive or None")
 
@@ -492,6 +517,7 @@ class PathFollower:
         self.since_plan = 0
         self.on_last = 0  # steps spent targeting the last waypoint
         self.on_target, self.last_target = 0, -1  # steps spent on the same (not last) one
+        self.rng = np.random.default_rng(cfg.planner.seed)  # the progress executor's draws
 
     def start(self, plan: PlanResult) -> None:
         """Follow a new plan from its first waypoint."""
@@ -537,6 +563,9 @@ class PathFollower:
         waypoint (``_choose_target``); advances the counters."""
         if self.open_loop and self.since_plan < len(self.plan.actions):
             target, a = self.since_plan + 1, self.plan.actions[self.since_plan]
+        elif self.cfg.executor == "progress":
+            target, a = _progress_action(self.checker, z_now, self.path, self.idx,
+                                         self.cfg, self.rng)
         else:
             target, a = _choose_target(self.model, self.checker, z_now, self.path, self.idx,
                                        self.cfg.shortcut)
@@ -583,6 +612,50 @@ def _choose_target(model: LatentModel, checker: TransitionChecker, z_now: np.nda
     valid, act = checker.check_edges(np.ascontiguousarray(z_from), path[cands])
     k = int(np.flatnonzero(valid).max()) if valid.any() else 0
     return int(cands[k]), act[k]
+
+
+def _progress_action(checker: TransitionChecker, z_now: np.ndarray, path: np.ndarray,
+                     idx: int, cfg: MPCCfg, rng: np.random.Generator) -> tuple[int, np.ndarray]:
+    """The "progress" executor's step: the waypoint it heads for and the action.
+
+    Candidates: ``cfg.progress_candidates`` uniform actions, the policy's actions towards
+    each of the next ``cfg.progress_window`` waypoints, and each of those stretched along its
+    direction to the edge of the action box (the policy, trained on one-step random
+    actions, aims at a waypoint at a random action's speed). Each is propagated by the
+    ensemble and tested as an expansion (bounds, variance, density, the user's checks:
+    ``TransitionChecker.expand``). A valid prediction z' within ``cfg.progress_tube`` d_avg
+    of waypoint j ahead costs |z' - path[j]| + rest[j], rest[j] the path's latent length
+    from j to its end: the path left to go if the step lands there. The cheapest wins, and
+    j is the target. The tube keeps each step on the path's route, cutting the zig-zags of
+    its random-action edges but not a corner of an obstacle the path goes around; the
+    window keeps a waypoint that is close in latent space but far along the path out of
+    reach. No prediction in the tube: ``_choose_target``'s policy step.
+    """
+    last = len(path) - 1
+    ahead = np.arange(idx + 1, min(idx + 1 + cfg.progress_window, last + 1))
+    if len(ahead) == 0:
+        ahead = np.array([last])
+    low, high = checker.action_low, checker.action_high
+    towards = checker.propose_action(
+        np.ascontiguousarray(np.broadcast_to(z_now, (len(ahead), z_now.shape[0]))), path[ahead])
+    mid, half = (low + high) / 2, np.maximum((high - low) / 2, 1e-12)
+    u = (towards - mid) / half
+    reach = np.abs(u).max(axis=1, keepdims=True)
+    stretched = mid + half * np.where(reach > 1e-6, u / np.maximum(reach, 1e-6), u)
+    draws = rng.uniform(low, high, (cfg.progress_candidates, low.shape[0]))
+    acts = np.vstack([towards, stretched, draws]).astype(np.float32)
+    z_from = np.ascontiguousarray(np.broadcast_to(z_now, (len(acts), z_now.shape[0])))
+    exp = checker.expand(z_from, acts)
+    live = np.flatnonzero(exp.valid)
+    gap = np.linalg.norm(exp.z_next[live, None, :] - path[ahead][None], axis=2)  # (K, W)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    rest = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])[ahead]
+    cost = np.where(gap <= cfg.progress_tube * float(checker.cal.d_avg), gap + rest[None],
+                    np.inf)
+    if not np.isfinite(cost).any():
+        return _choose_target(checker.model, checker, z_now, path, idx, cfg.shortcut)
+    k, w = np.unravel_index(int(np.argmin(cost)), cost.shape)
+    return int(ahead[w]), acts[live[k]]
 
 
 def _plan(model: LatentModel, z_now: np.ndarray, z_goal: np.ndarray, cfg: MPCCfg,

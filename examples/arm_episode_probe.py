@@ -16,18 +16,22 @@ import numpy as np
 
 from elast_cli.common import make_env
 from elast_cli.planning import PlanSettings, build_planning, run_case
+from elast_ompl.mpc import EXECUTORS
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", default="models/PlanarArm")
     ap.add_argument("--cases", default="1000-1011", help="FIRST-LAST validation case seeds")
+    ap.add_argument("--executor", default=None, choices=EXECUTORS,
+                    help="the MPC executor (default: the task's)")
     args = ap.parse_args()
     first, _, last = args.cases.partition("-")
     cases = range(int(first), int(last or first) + 1)
     if cases.start < 1000:
         ap.error("--cases: validation cases only (case seeds 1000 and above)")
-    run = build_planning(PlanSettings(env="PlanarArm", model=args.model))
+    run = build_planning(PlanSettings(env="PlanarArm", model=args.model,
+                                     executor=args.executor))
     env = make_env(run.env_id)
     speeds, actions, done = [], [], 0
     try:

@@ -4,6 +4,7 @@
 #   bash examples/validation_checks.sh block       # the block rows' earlier choices, ~10 min
 #   bash examples/validation_checks.sh planararm   # PlanarArm's n_iter and feedback
 #   bash examples/validation_checks.sh planararm-budget   # its n_iter again, 80 cases, ~40 min
+#   bash examples/validation_checks.sh planararm-executor # its executor, 80 cases, ~15 min
 # block: edge_replay_tol (BlockS), n_iter 10000 (BlockAsym), execution feedback
 # (BlockParam), the context glimpse (BlockParam8), 50 cases each (case seeds 1000-1049).
 # planararm: n_iter 5000 (Table 3) / 10000 / 20000 and feedback off / on, 20 cases each
@@ -12,6 +13,11 @@
 # replan interval, held expansions and tau_t on cases 1000-1039 (n_iter 5000 and 10000,
 # and 10000 with step cost 1, on 1040-1079 too), and execution feedback's thresholds at
 # n_iter 5000 (examples/feedback_variant.py); results in results/validation/planararm_budget/.
+# planararm and planararm-budget ran with the policy executor, PlanarArm's default then, so
+# their commands name it (--executor policy).
+# planararm-executor: the policy executor's shortcut (8, 16) and the progress executor's
+# tube and window on cases 1000-1039, the chosen pair on 1040-1079 too; results in
+# results/validation/planararm_executor/.
 # Each run is skipped if its JSON exists (rerun to resume). Results: results/validation/;
 # docs/PLANNER.md tables them.
 set -u
@@ -36,7 +42,8 @@ case "${1:-block}" in
   planararm)
     for n in 5000 10000 20000; do
       for fb in off on; do
-        run "PlanarArm_elast_n_iter${n}_feedback-${fb}" 20 PlanarArm --n-iter "$n" --feedback "$fb"
+        run "PlanarArm_elast_n_iter${n}_feedback-${fb}" 20 PlanarArm --n-iter "$n" \
+          --feedback "$fb" --executor policy
       done
     done
     ;;
@@ -45,7 +52,7 @@ case "${1:-block}" in
     arm() {  # arm NAME FIRST FLAGS...: 40 PlanarArm cases from FIRST
       local name=$1 first=$2; shift 2
       [ -f "$B/$name.json" ] || MUJOCO_GL=egl .venv/bin/elast evaluate PlanarArm "$@" \
-        --first-case "$first" --cases 40 --quiet --json "$B/$name.json"
+        --executor policy --first-case "$first" --cases 40 --quiet --json "$B/$name.json"
     }
     for n in 5000 10000 20000 40000; do arm "PlanarArm_n${n}_1000" 1000 --n-iter "$n"; done
     arm PlanarArm_n5000_1040 1040 --n-iter 5000
@@ -60,8 +67,24 @@ case "${1:-block}" in
       tag=$(echo "$fb" | sed 's/_//; s/=//')
       f="$B/PlanarArm_n5000_fb-${tag}_1000.json"
       [ -f "$f" ] || MUJOCO_GL=egl .venv/bin/python examples/feedback_variant.py "$fb" -- \
-        PlanarArm --n-iter 5000 --first-case 1000 --cases 40 --quiet --json "$f"
+        PlanarArm --n-iter 5000 --executor policy --first-case 1000 --cases 40 --quiet \
+        --json "$f"
     done
     ;;
-  *) echo "usage: $0 block|planararm|planararm-budget" >&2; exit 2 ;;
+  planararm-executor)
+    X=$V/planararm_executor
+    arm() {  # arm NAME FIRST FLAGS...: 40 PlanarArm cases from FIRST
+      local name=$1 first=$2; shift 2
+      [ -f "$X/$name.json" ] || .venv/bin/elast evaluate PlanarArm "$@" \
+        --first-case "$first" --cases 40 --quiet --json "$X/$name.json"
+    }
+    for sc in 8 16; do arm "PlanarArm_shortcut${sc}_1000" 1000 --executor policy --shortcut "$sc"; done
+    for first in 1000 1040; do arm "PlanarArm_progress_$first" "$first" --executor progress; done
+    for tw in "0.6 4" "0.6 8" "1.0 4" "1.0 12" "1.5 8" "1.5 12" "2.0 8"; do
+      set -- $tw
+      arm "PlanarArm_progress_tube${1}_window${2}_1000" 1000 --executor progress \
+        --progress-tube "$1" --progress-window "$2"
+    done
+    ;;
+  *) echo "usage: $0 block|planararm|planararm-budget|planararm-executor" >&2; exit 2 ;;
 esac

@@ -27,7 +27,7 @@ __all__ = ["GridStore", "expected_planner_cfg", "recorded", "default_n_replan", 
 #: ElastCfg, and CEM's
 ADDED_LATER = {"p_sparse": {"action_sampler": "uniform", "proposal_uniform_fraction": 0.2,
                             "min_duration": 1, "max_duration": 1, "step_cost": 0.0,
-                            "mpc_executor": "policy"},
+                            "mpc_executor": "policy", "mpc_progress": None},
                "elite": {"action_sampler": "uniform"}}
 
 

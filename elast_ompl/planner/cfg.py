@@ -251,7 +251,7 @@ class EnvDefaults:
         duration: (min, max) model steps an expansion holds its action
             (``ElastCfg.min_duration``, ``max_duration``; ours, the paper's is (1, 1)).
         step_cost: ``ElastCfg.step_cost`` (ours; the paper's is 0).
-        executor: ``MPCCfg.executor``, "policy" (the paper's) or "plan" (ours).
+        executor: ``MPCCfg.executor``, "policy" (the paper's), "plan" or "progress" (ours).
         action_sampler: ``ElastCfg.action_sampler`` ("uniform", the paper's, or a learned
             proposal: the task's model must then carry one).
     """
@@ -285,8 +285,10 @@ PLANNER_DEFAULTS: dict[str, EnvDefaults] = {
     # PlanarArm: execution feedback on, like the other tasks whose obstacles change every
     # episode, and n_iter 10000 (Table 3: 5000), both chosen on validation cases: at 5000 a
     # first query's tree ends 13-16 d_avg short of a goal 40 d_avg away, 4 of 5 expansions
-    # discarded (docs/PLANNER.md, "Defaults checked on validation cases")
-    "PlanarArm": EnvDefaults(n_iter=10000, n_replan=25, feedback=True),
+    # discarded (docs/PLANNER.md, "Defaults checked on validation cases"); the progress
+    # executor, chosen on validation cases too: 65 of 80 against 55 of 80 with the policy's,
+    # in a fifth fewer steps (docs/PLANNER.md, "The progress executor")
+    "PlanarArm": EnvDefaults(n_iter=10000, n_replan=25, feedback=True, executor="progress"),
     "Reach": EnvDefaults(n_iter=7500, n_replan=25),
     # Button and Drawer: held expansions of 3 steps, a step cost of 1 d_avg, the
     # goal-conditioned action proposal, the plan's own actions executed, n_iter 10000

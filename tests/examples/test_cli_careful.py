@@ -57,6 +57,14 @@ REFUSALS = [
      "the cem baseline grows no tree"),
     (["benchmark", "BlockS", "--executor", "plan", "--out", "b"], 2,
      "--executor belongs to MPC episodes"),
+    (["evaluate", "BlockS", "--progress-tube", "1.5"], 2,
+     "this run's executor is 'policy': add --executor progress"),
+    (["evaluate", "PlanarArm", "--executor", "plan", "--progress-window", "4"], 2,
+     "this run's executor is 'plan'"),
+    (["evaluate", "BlockS", "--executor", "progress", "--progress-tube", "-1"], 2,
+     "--progress-tube: must be positive and finite"),
+    (["evaluate", "BlockS", "--planner", "gcbc", "--progress-window", "4"], 2,
+     "the gcbc baseline grows no tree"),
 ]
 
 

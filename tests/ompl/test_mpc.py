@@ -94,6 +94,11 @@ def test_for_env_defaults():
     cfg = MPCCfg.for_env("Hammer")  # held expansions, the plan executor, the goal proposal
     assert (cfg.n_replan, cfg.planner.n_iter, cfg.executor) == (25, 30000, "plan")
     assert cfg.planner.action_sampler == "learned_goal" and cfg.planner.max_duration == 3
+    # PlanarArm: the progress executor and feedback (validation cases; docs/PLANNER.md)
+    cfg = MPCCfg.for_env("PlanarArm")
+    assert cfg.executor == "progress" and cfg.feedback is not None
+    assert (cfg.progress_window, cfg.progress_tube) == (8, 1.0)
+    assert MPCCfg.for_env("Reach").executor == "policy"
 
 
 def test_the_step_limit_is_n_max_or_the_environments_own():
@@ -182,7 +187,8 @@ def test_shortcut_one_steers_to_every_waypoint(fake):
     assert _choose_target(fake, checker, path[6], path, 6, 4)[0] == 8  # capped at the end
 
 
-@pytest.mark.parametrize("field", ["n_replan", "n_max", "lookahead", "stall_steps", "shortcut"])
+@pytest.mark.parametrize("field", ["n_replan", "n_max", "lookahead", "stall_steps", "shortcut",
+                                   "progress_window", "progress_candidates"])
 def test_mpc_cfg_refuses_counts_below_one(field):
     with pytest.raises(ValueError, match=field):
         MPCCfg(**{field: 0})
@@ -207,6 +213,52 @@ def test_the_plan_executor_acts_where_the_policy_knows_nothing():
     assert all(b - a <= 10 for a, b in zip(res.plan_steps, res.plan_steps[1:]))
 
 
+def test_a_progress_tube_must_be_positive():
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="progress_tube"):
+            MPCCfg(progress_tube=bad)
+
+
 def test_an_unknown_executor_is_refused():
     with pytest.raises(ValueError, match="executor must be one of"):
         MPCCfg(executor="teleport")
+
+
+def test_the_progress_executor_takes_the_longest_safe_step_along_the_path(fake):
+    """``MPCCfg.executor="progress"``: among sampled actions, the one whose prediction
+    leaves the least of the path to go; on a straight free line of waypoints a fifth of an
+    action apart it steps a full action along the line (five waypoints)."""
+    from elast_ompl.mpc import _progress_action
+    from elast_ompl.planner.transitions import TransitionChecker
+
+    checker = TransitionChecker(fake, ElastCfg())
+    step = fake.world.step / 5
+    pos = np.stack([np.linspace(-0.6, -0.6 + 12 * step, 13), np.full(13, -0.8)], 1)
+    path = fake.embed(pos).astype(np.float32)
+    rng = np.random.default_rng(0)
+    cfg = MPCCfg(executor="progress", progress_window=8)
+    target, a = _progress_action(checker, path[0], path, 0, cfg, rng)
+    assert 5 <= target <= 8 and a[0] > 0.95 and abs(a[1]) < 0.1
+    # the window caps it: with 2 waypoints ahead it lands near the second
+    target, a = _progress_action(checker, path[0], path, 0, cfg.replace(progress_window=2), rng)
+    assert target == 2 and 0.3 < a[0] < 0.5
+    # a tube too thin for any draw to land in: the policy's step to the next waypoint
+    target, a = _progress_action(checker, path[0], path, 0, cfg.replace(progress_tube=1e-9),
+                                 rng)
+    assert target in (1, 2, 3, 4) and a[0] <= 0.85
+
+
+def test_the_progress_executor_needs_no_policy_to_follow_the_path():
+    """A blind policy (always the box's centre) cannot follow any path; the progress
+    executor's sampled actions follow it around the wall."""
+    from elast_ompl.testing import BlindPolicyModel
+    blind = BlindPolicyModel()
+    env = PointMassEnv(start=(-0.6, -0.6), goal=(0.6, -0.6), success_radius=0.2)
+    base = MPCCfg(n_replan=25, n_max=80, planner=ElastCfg(n_iter=8000), keep_observations=False)
+    pol = run_episode(env, blind, env.goal_image(), base)
+    assert not pol.success and np.abs(pol.actions).max() == 0.0
+    res = run_episode(env, blind, env.goal_image(), base.replace(executor="progress"))
+    assert res.success, res.messages
+    pos = np.array([env.start] + [i["pos"] for i in res.infos])
+    assert pos[:, 1].max() > blind.world.wall_top and not wall_crossed(pos, blind.world)
+    assert res.steps < 40

@@ -76,6 +76,8 @@ def test_a_cells_command_line_gives_back_its_settings():
                      proposal_uniform_fraction=0.25, control_duration=(2, 4), step_cost=0.5,
                      executor="plan", n_replan=7, feedback="on", shortcut=2)
     assert PlanSettings.from_args(build_parser().parse_args(["evaluate", *s.argv()])) == s
+    s = PlanSettings("PlanarArm", executor="progress", progress_window=5, progress_tube=0.75)
+    assert PlanSettings.from_args(build_parser().parse_args(["evaluate", *s.argv()])) == s
     c = PlanSettings("BlockS", planner="cem", cem_iterations=3, cem_horizon=25,
                      cem_candidates=100, cem_elite=10, control_duration=(3, 3))
     assert PlanSettings.from_args(build_parser().parse_args(["plan", *c.argv(), "--out",
@@ -88,7 +90,8 @@ STORED = [("BlockS-hard", "elast", "", 0), ("BlockS-hard", "cem", "", 1),
           ("BlockParam8", "elast", "", 0),
           ("BlockParam", "gcbc", "", 0), ("BlockAsym", "elast", "no_rewire", 1),
           ("BlockS-hard", "elast", "n_iter=2500", 0), ("BlockS-hard", "cem", "I=3,H=25,K=100", 2),
-          ("BlockS-medium", "elast", "vae", 0), ("Drawer", "elast", "", 0)]
+          ("BlockS-medium", "elast", "vae", 0), ("Drawer", "elast", "", 0),
+          ("PlanarArm", "elast", "", 0)]
 
 
 @pytest.mark.parametrize("names", STORED, ids=["/".join(map(str, n)) for n in STORED])
@@ -259,6 +262,32 @@ def test_a_chunk_planned_with_other_defaults_is_stale(tmp_path, monkeypatch):
     cem = Cell("BlockS-hard", "cem", "I=3,H=25,K=100", 0)
     assert report.expected_planner_cfg(cem)["candidates"] == 100
     assert report.expected_planner_cfg(cem)["elite"] == 10
+
+
+def test_chunks_of_the_policy_executor_are_stale_where_the_task_takes_progress(tmp_path,
+                                                                             monkeypatch):
+    """A tree planner's chunk records its executor and the progress executor's settings; a
+    chunk stored before they were (the policy executor, nothing on progress) is current on
+    Reach and stale on PlanarArm, whose default is now the progress executor."""
+    monkeypatch.setattr(report.grid, "MODELS_DIR", tmp_path / "models")
+    store = GridStore(tmp_path / "grid")
+    for task, method, current in (("Reach", "elast", True), ("Reach", "rrt", True),
+                                  ("PlanarArm", "elast", False), ("PlanarArm", "est", False)):
+        cell = Cell(task, method, "", 0)
+        want = report.expected_planner_cfg(cell)
+        assert (want["mpc_progress"] is None) == current
+        if not current:
+            assert want["mpc_executor"] == "progress"
+            assert want["mpc_progress"] == {"window": 8, "tube": 1.0, "candidates": 256}
+        ch = chunks_of(cell, 2, 2)[0]
+        old = {k: v for k, v in want.items() if k != "mpc_progress"} | {"mpc_executor": "policy"}
+        store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": old})
+        assert (store.load(ch) is not None) == current
+        store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": want})
+        assert store.load(ch) is not None
+        tube = want | {"mpc_progress": {"window": 8, "tube": 2.0, "candidates": 256}}
+        store.save(ch, _fake_result(2, 0, [True, False]) | {"planner_cfg": tube})
+        assert store.load(ch) is None
 
 
 def test_chunks_stored_before_feedback_was_recorded(tmp_path, monkeypatch):
