@@ -39,16 +39,6 @@ __all__ = ["aggregate", "cell_stats", "write_results_md", "results_md", "write_p
 
 #: tasks whose ELAST row falls short, and why (measured, docs/MODELS.md); RESULTS.md says it
 SHORTFALLS: dict[str, str] = {
-    "PlanarArm": "below the 80 % it should reach: 65 +- 9 % over three seeds (63, 55, 77) "
-                 "at n_iter 10000 (Table 3: 5000; chosen on 80 validation cases, 55 of 80 "
-                 "against 46, which on the test cases gave 1-3 points a seed). Its goals lie "
-                 "25-45 d_avg away, and the ensemble's chained predictions drift from the "
-                 "images' latents (1 d_avg after nine steps), so a query ends beside the goal "
-                 "rather than at it and the loop gets there by replanning, within Table 6's "
-                 "75 steps or not; obstacle contacts the model does not predict stall the "
-                 "executor (docs/MODELS.md, \"PlanarArm: how far one query reaches\"). A "
-                 "smaller one-step error (0.295 against 0.342 d_avg, wider dynamics) solved "
-                 "no more validation cases.",
     "Button": "29 +- 3 % over three seeds (26, 28, 33); its seed-0 model solves 5 of 20 "
               "validation cases with Drawer's settings "
               "(held expansions, step cost, goal proposal, plan executor; its defaults now), 0 "
@@ -208,6 +198,13 @@ def intro(store: GridStore, n_cells: int, n_full: int, cases: int, chunk: int, n
         "BlockParam's paper's-loop cells are kept in results/paper_loop (docs/BASELINES.md). "
         "BlockParam8's models also read the context image's window around the block "
         "(`context_glimpse`, docs/MODELS.md \"BlockParam8\").",
+        "",
+        "The tree planners (ELAST, RRT, EST, KPIECE1) follow a plan with the task's "
+        "executor (`--executor`): the paper's policy executor on the block tasks, Reach, "
+        "Cable and CableParam; on PlanarArm the progress executor, each step the sampled "
+        "action that the model predicts lands furthest along the path (ours, chosen on "
+        "validation cases: docs/PLANNER.md, \"The progress executor\"); on Button, Drawer "
+        "and Hammer the plan's own actions.",
         "",
         "Every default chosen by looking at outcomes (budgets, tolerances, feedback, training "
         "overrides) was chosen, or checked again, on validation cases (case seeds 1000 and "
