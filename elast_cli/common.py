@@ -69,41 +69,32 @@ def non_negative(text: str) -> int:
     return n
 
 
-def seconds(text: str) -> float:
-    """An argparse type: a positive, finite number of seconds."""
+def _float(text: str) -> float:
     import argparse
-    import math
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 < v < math.inf:
-        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
-    return v
 
 
 def positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0 (a distance in d_avg)."""
+    """An argparse type: a positive, finite number (seconds, a distance in d_avg)."""
     import argparse
-    import math
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v < math.inf:
+    v = _float(text)
+    if not 0.0 < v < float("inf"):
         raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
     return v
+
+
+#: an argparse type for time limits: positive and finite
+seconds = positive_float
 
 
 def non_negative_float(text: str) -> float:
     """An argparse type: a finite number >= 0 (a cost weight)."""
     import argparse
-    import math
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= v < math.inf:
+    v = _float(text)
+    if not 0.0 <= v < float("inf"):
         raise argparse.ArgumentTypeError(f"must be >= 0 and finite, got {text}")
     return v
 
@@ -111,10 +102,7 @@ def non_negative_float(text: str) -> float:
 def unit_interval(text: str) -> float:
     """An argparse type: a number in [0, 1] (a fraction)."""
     import argparse
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    v = _float(text)
     if not 0.0 <= v <= 1.0:
         raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {text}")
     return v
