@@ -46,7 +46,10 @@ SHORTFALLS: dict[str, str] = {
               "box every plan begins in (1.7 % of the states); the second, with 40 % of its "
               "episodes recorded from the start (`start_share`), covers it (6.7 %) but its "
               "latent still ranks states poorly (Spearman 0.24 against the state distance, "
-              "one-step error 0.50 d_avg; docs/MODELS.md, \"Button: the start box\"). Of "
+              "one-step error 0.50 d_avg; docs/MODELS.md, \"Button: the start box\"), and "
+              "neither a longer-trained encoder (5000 iterations: 4 of 40 validation cases "
+              "against 11) nor the progress executor (64 of 160 against 53, p = 0.21) nor "
+              "replanning every 10 steps (20 of 80 against 22) changed that. Of "
               "its baselines on seed 0, CPC-CEM, collocation and CPC-GCBC solve none, visual "
               "GCBC 10 % and OMPL RRT 5 of the first 25 cases (a chunk of 25 took about 28 "
               "minutes here), below ELAST's 26 % on that seed.",
