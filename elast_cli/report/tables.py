@@ -80,7 +80,7 @@ SHORTFALLS: dict[str, str] = {
              "a wider, coloured drawing of the cable were tried on validation cases and "
              "solve 0-1 of 20 each (docs/MODELS.md, \"Cable: how far a plan reaches\"). "
              "OMPL's RRT, EST and KPIECE1 on the same model and budget solve about as few "
-             "(6 % each on seeds 0 and 1): on Cable the model, not the search, is the limit.",
+             "(5-6 % over three seeds): on Cable the model, not the search, is the limit.",
     "CableParam": "0 +- 0 % over three seeds: none of the 300 test cases, and the "
                   "stock planners on the same model and budget solve none either. Its "
                   "models, trained like Cable's with the posts' layout read through the "
