@@ -5,6 +5,7 @@
 #   bash examples/validation_checks.sh planararm   # PlanarArm's n_iter and feedback
 #   bash examples/validation_checks.sh planararm-budget   # its n_iter again, 80 cases, ~40 min
 #   bash examples/validation_checks.sh planararm-executor # its executor, 80 cases, ~15 min
+#   bash examples/validation_checks.sh button      # Button's executor, replans, step cost
 # block: edge_replay_tol (BlockS), n_iter 10000 (BlockAsym), execution feedback
 # (BlockParam), the context glimpse (BlockParam8), 50 cases each (case seeds 1000-1049).
 # planararm: n_iter 5000 (Table 3) / 10000 / 20000 and feedback off / on, 20 cases each
@@ -18,6 +19,9 @@
 # planararm-executor: the policy executor's shortcut (8, 16) and the progress executor's
 # tube and window on cases 1000-1039, the chosen pair on 1040-1079 too; results in
 # results/validation/planararm_executor/.
+# button: the plan and progress executors on cases 1040-1159 (progress on 1000-1039 too),
+# replanning every 10 steps on 1000-1079 and step cost 3 on 1000-1039, on the shipped model;
+# results in results/validation/metaworld_executor/, button_replan/, button_step_cost/.
 # Each run is skipped if its JSON exists (rerun to resume). Results: results/validation/;
 # docs/PLANNER.md tables them.
 set -u
@@ -86,5 +90,20 @@ case "${1:-block}" in
         --progress-tube "$1" --progress-window "$2"
     done
     ;;
-  *) echo "usage: $0 block|planararm|planararm-budget|planararm-executor" >&2; exit 2 ;;
+  button)
+    but() {  # but DIR/NAME FIRST CASES FLAGS...: Button cases from FIRST
+      local name=$1 first=$2 cases=$3; shift 3
+      mkdir -p "$V/$(dirname "$name")"
+      [ -f "$V/$name.json" ] || MUJOCO_GL=egl .venv/bin/elast evaluate Button "$@" \
+        --first-case "$first" --cases "$cases" --quiet --json "$V/$name.json"
+    }
+    but metaworld_executor/Button_progress_1000 1000 40 --executor progress
+    but metaworld_executor/Button_plan_1040 1040 40
+    but metaworld_executor/Button_progress_1040 1040 40 --executor progress
+    but metaworld_executor/Button_plan_1080 1080 80
+    but metaworld_executor/Button_progress_1080 1080 80 --executor progress
+    but button_replan/Button_nrep10_1000 1000 80 --n-replan 10
+    but button_step_cost/Button_stepcost3_1000 1000 40 --step-cost 3
+    ;;
+  *) echo "usage: $0 block|planararm|planararm-budget|planararm-executor|button" >&2; exit 2 ;;
 esac
